@@ -1,0 +1,69 @@
+"""Contract for ``semcorr.models``: cross-pose models."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from semcorr.contracts.base import Contract
+
+
+@dataclass
+class CrossPoseOutput:
+    """What a cross-pose model predicts for a batch.
+
+    ``T_pred``: (B, 4, 4) rigid transform, in the frame the input points are given in, that moves the
+    manipulator A to its interaction pose relative to B (its inverse moves B relative to A).
+    ``virtual_a``: (B, N, 3) corrected virtual correspondences Ṽ^A of A's points (eq 6), metres.
+    ``virtual_b``: (B, M, 3) Ṽ^B of B's points. ``weights_a``/``weights_b``: optional (B, N)/(B, M)
+    per-point SVD weights (None = uniform).
+    """
+
+    T_pred: torch.Tensor
+    virtual_a: torch.Tensor
+    virtual_b: torch.Tensor
+    weights_a: torch.Tensor | None = None
+    weights_b: torch.Tensor | None = None
+
+
+class CrossPoseModel(Contract, nn.Module, ABC):
+    """Predicts the interaction transform of A relative to B from two point sets with features.
+
+    ``__init__(feature_dim: int, **hparams)``: ``feature_dim`` C ≥ 0 is the per-point descriptor length
+    the model will be fed (0 = geometry only). Other hyper-parameters must be keyword arguments with
+    JSON-serialisable values, returned by :meth:`config` so a checkpoint can rebuild the model.
+
+    ``forward(points_a (B, N, 3), feats_a (B, N, C), points_b (B, M, 3), feats_b (B, M, C))`` →
+    :class:`CrossPoseOutput`. Points are metres in one common frame (any frame: the output transform
+    is expressed in it).
+    """
+
+    kind: ClassVar[str] = "model"
+
+    feature_dim: int
+
+    def __init__(self) -> None:
+        nn.Module.__init__(self)
+
+    @abstractmethod
+    def forward(
+        self,
+        points_a: torch.Tensor,
+        feats_a: torch.Tensor,
+        points_b: torch.Tensor,
+        feats_b: torch.Tensor,
+    ) -> CrossPoseOutput: ...
+
+    @classmethod
+    def contract_test_kwargs(cls) -> dict[str, Any]:
+        return {"feature_dim": 8}
+
+    def check_instance(self) -> list[str]:
+        fd = getattr(self, "feature_dim", None)
+        if isinstance(fd, bool) or not isinstance(fd, int) or fd < 0:
+            return [f"feature_dim must be an int >= 0, got {fd!r}"]
+        return []

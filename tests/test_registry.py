@@ -1,0 +1,167 @@
+"""Registry behaviour on faked entry points: aliases, duplicates, conflicts, broken and unknown plugins."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass
+
+import pytest
+
+from semcorr.contracts import Backbone
+from semcorr.registry import (
+    PluginConflictError,
+    PluginContractError,
+    PluginKind,
+    PluginLoadError,
+    UnknownPluginError,
+)
+
+
+@dataclass
+class FakeDist:
+    name: str
+    version: str
+
+
+@dataclass
+class FakeEntryPoint:
+    name: str
+    value: str
+    dist: FakeDist
+    group: str = "semcorr.backbones"
+
+    def load(self):
+        import importlib
+
+        module, _, attr = self.value.partition(":")
+        return getattr(importlib.import_module(module), attr)
+
+
+OURS = FakeDist("semcorr", "0.1.0")
+THEIRS = FakeDist("acme-vision", "2.3.1")
+GOOD = "registry_fixtures:GoodBackbone"
+
+
+def kind_with(*eps: FakeEntryPoint) -> PluginKind:
+    calls = []
+
+    def source(group):
+        calls.append(group)
+        return list(eps)
+
+    kind = PluginKind("backbones", Backbone, "semcorr.testing.backbones:check_backbone", source=source)
+    kind.calls = calls
+    return kind
+
+
+def test_aliases_share_one_plugin_and_dotted_name_is_canonical():
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS), FakeEntryPoint("good_net.v1", GOOD, OURS))
+    assert kind.names() == ["good_net.v1"]
+    assert kind.spec("good").aliases == ("good",)
+    assert kind.canonical("good") == "good_net.v1"
+    assert isinstance(kind.create("good"), registry_fixtures().GoodBackbone)
+
+
+def test_discovery_runs_once():
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS))
+    kind.names()
+    kind.list("g*")
+    kind.create("good")
+    assert kind.calls == ["semcorr.backbones"]
+
+
+def test_exact_duplicates_from_editable_installs_are_dropped():
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS), FakeEntryPoint("good", GOOD, OURS))
+    assert kind.names(include_aliases=True) == ["good"]
+
+
+def test_two_distributions_claiming_one_name_is_an_error_naming_both():
+    kind = kind_with(
+        FakeEntryPoint("good", GOOD, OURS), FakeEntryPoint("good", "registry_fixtures:OtherBackbone", THEIRS)
+    )
+    with pytest.raises(PluginConflictError) as err:
+        kind.names()
+    message = str(err.value)
+    assert "semcorr==0.1.0" in message and "acme-vision==2.3.1" in message and "'good'" in message
+
+
+def test_broken_unselected_plugin_is_one_warning_and_does_not_block_others(caplog):
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS), FakeEntryPoint("broken", "no_such_module_xyz:Thing", THEIRS))
+    assert isinstance(kind.create("good"), Backbone)  # selecting another plugin never imports the broken one
+    with caplog.at_level(logging.WARNING, logger="semcorr.registry"):
+        loaded = kind.load_all()
+    assert list(loaded) == ["good"]
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "broken" in warnings[0].getMessage()
+    assert "\n" not in warnings[0].getMessage()
+
+
+def test_selected_broken_plugin_reraises_with_its_name():
+    kind = kind_with(FakeEntryPoint("broken", "no_such_module_xyz:Thing", THEIRS))
+    with pytest.raises(PluginLoadError, match=r"'broken'.*acme-vision==2\.3\.1.*ModuleNotFoundError") as err:
+        kind.create("broken")
+    assert isinstance(err.value.__cause__, ModuleNotFoundError)
+
+
+def test_unknown_name_lists_close_matches_and_all_names():
+    kind = kind_with(
+        FakeEntryPoint("dino_vits8", GOOD, OURS),
+        FakeEntryPoint("vit_small_patch8_224.dino", GOOD, OURS),
+        FakeEntryPoint("other", "registry_fixtures:OtherBackbone", OURS),
+    )
+    with pytest.raises(UnknownPluginError) as err:
+        kind.create("dino_vit8")
+    message = str(err.value)
+    assert "Did you mean: dino_vits8" in message
+    assert "Available: dino_vits8, other, vit_small_patch8_224.dino" in message
+
+
+def test_class_that_is_not_a_subclass_of_the_contract_is_rejected():
+    kind = kind_with(FakeEntryPoint("nope", "registry_fixtures:NotABackbone", THEIRS))
+    with pytest.raises(PluginContractError, match=r"'nope'.*must subclass semcorr\.contracts\.backbone\.Backbone"):
+        kind.create("nope")
+
+
+def test_factory_returning_the_wrong_type_is_rejected():
+    kind = kind_with(FakeEntryPoint("fac", "registry_fixtures:factory_of_wrong_type", THEIRS))
+    with pytest.raises(PluginContractError, match="built a NotABackbone"):
+        kind.create("fac")
+
+
+def test_instance_breaking_a_rule_names_plugin_and_rule():
+    kind = kind_with(FakeEntryPoint("zero", "registry_fixtures:ZeroDimBackbone", THEIRS))
+    with pytest.raises(PluginContractError, match=r"'zero'.*feature_dim must be a positive int, got 0"):
+        kind.create("zero")
+
+
+def test_list_matches_patterns_on_names_and_aliases():
+    kind = kind_with(
+        FakeEntryPoint("dino_vits8", GOOD, OURS),
+        FakeEntryPoint("vit_small_patch8_224.dino", GOOD, OURS),
+        FakeEntryPoint("other", "registry_fixtures:OtherBackbone", OURS),
+    )
+    assert kind.list() == ["other", "vit_small_patch8_224.dino"]
+    assert kind.list("dino*") == ["vit_small_patch8_224.dino"]
+    assert kind.list("*.dino") == ["vit_small_patch8_224.dino"]
+    assert kind.list("zzz*") == []
+
+
+def test_in_process_registration_and_its_conflicts():
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS))
+    kind.register("local_net", registry_fixtures().OtherBackbone, aliases=["ln"])
+    assert kind.names() == ["good", "local_net"]
+    assert type(kind.create("ln")).__name__ == "OtherBackbone"
+    with pytest.raises(PluginConflictError, match="'good'.*semcorr==0.1.0"):
+        kind.register("good", registry_fixtures().OtherBackbone)
+    kind.unregister("local_net")
+    assert kind.names(include_aliases=True) == ["good"]
+
+
+def test_created_instance_knows_its_plugin_name():
+    kind = kind_with(FakeEntryPoint("good", GOOD, OURS), FakeEntryPoint("good_net.v1", GOOD, OURS))
+    assert kind.create("good").plugin_name == "good_net.v1"
+
+
+def registry_fixtures():
+    return sys.modules.get("registry_fixtures") or __import__("registry_fixtures")
