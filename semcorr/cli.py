@@ -36,6 +36,7 @@ commands:
              (these three also take --run_dir DIR: where the run's config, checkpoints and logs go)
   plugins    list and check the installed plugins (`semcorr plugins --help`)
   bench      run a benchmark (`semcorr bench --help`)
+  demo       the one-shot Mug-Pour demo on the offline default backbone (`semcorr demo --help`)
 
 `--plugin NAME` (fit/validate/test) selects the feature backbone, e.g. `semcorr fit --plugin dinov2_vits14
 --config configs/fit.yaml`.
@@ -55,11 +56,11 @@ def main(args: list[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command in LIGHTNING_SUBCOMMANDS:
         return run_lightning(command, rest)
-    handler = {"plugins": plugins_main, "bench": bench_main}.get(command)
+    handler = {"plugins": plugins_main, "bench": bench_main, "demo": demo_main}.get(command)
     if handler is None:
         import difflib
 
-        known = [*LIGHTNING_SUBCOMMANDS, "plugins", "bench"]
+        known = [*LIGHTNING_SUBCOMMANDS, "plugins", "bench", "demo"]
         close = difflib.get_close_matches(command, known, n=1)
         hint = f" Did you mean `semcorr {close[0]}`?" if close else ""
         print(f"semcorr: unknown command {command!r}.{hint} Commands: {', '.join(known)}.", file=sys.stderr)
@@ -168,6 +169,12 @@ def bench_main(args: list[str]) -> int:
         return 2
     module, _, func = BENCHMARKS[name][0].partition(":")
     return int(getattr(importlib.import_module(module), func)(rest) or 0)
+
+
+def demo_main(args: list[str]) -> int:
+    from semcorr.bench.oneshot import main as oneshot_main
+
+    return oneshot_main(args)
 
 
 # ---------------------------------------------------------------------------- lightning

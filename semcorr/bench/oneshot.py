@@ -1,0 +1,207 @@
+"""The one-shot Mug-Pour demo (``semcorr demo``): the whole method on generated objects.
+
+1. generate a training mug pair and record one pouring demonstration (PyBullet, 640×480 RGB-D);
+2. find its regions of interaction (``closest_contact``, eq 1–3, poses from the ``ground_truth`` tracker)
+   and lift the backbone's features onto their points;
+3. fit the cross-pose model on that single pair (random SE(3) augmentation every step);
+4. on a novel pair of *test-family* mugs, transfer the regions (part matcher, or the oracle's regions
+   with ``--novel-roi oracle``), predict the pouring pose, and run the pouring simulation;
+5. write ``prediction.png`` / ``prediction.json`` / ``result.json`` in the run folder, print one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.paths import atomic_write_bytes, atomic_write_text
+
+
+@dataclass
+class OneShotConfig:
+    """Settings of the one-shot demo. Lengths in metres."""
+
+    backbone: str = DEFAULT_BACKBONE
+    model: str = DEFAULT_MODEL
+    roi_estimator: str = DEFAULT_ROI_ESTIMATOR
+    d_thres: float = 0.03
+    tracker: str = DEFAULT_TRACKER
+    part_matcher: str = "affcorrs"
+    novel_roi: str = "matcher"  # "matcher" or "oracle"
+    steps: int = 1000
+    batch_size: int = 8
+    num_points: int = 512
+    lr: float = 1e-4
+    seed: int = 0
+    setting: str = "upright"
+
+
+def _log(message: str) -> None:
+    print(f"[semcorr demo] {message}", file=sys.stderr, flush=True)
+
+
+def oracle_regions(scene, roi_estimator) -> Any:
+    """The true RoI masks of a simulated novel scene: ``roi_estimator`` applied to the motion from the
+    observed pose to the oracle's interaction pose (``scene.meta``)."""
+    from semcorr.inference import NovelRegions
+    from semcorr.perception.pipeline import cloud_from_scene
+
+    T_goal = observed_to_oracle_goal(scene)
+    cloud_a = cloud_from_scene(scene, scene.mask_a, None)
+    cloud_b = cloud_from_scene(scene, scene.mask_b, None)
+    roi = roi_estimator.estimate(cloud_a, cloud_b, np.stack([np.eye(4), T_goal]), scene.frame.depth.shape)
+    return NovelRegions(roi.mask_a & scene.mask_a, roi.mask_b & scene.mask_b, source="oracle")
+
+
+def observed_to_oracle_goal(scene) -> np.ndarray:
+    """(4, 4) camera-frame motion from the manipulator's observed pose to the oracle interaction pose."""
+    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
+    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
+    T_w_goal = np.asarray(scene.meta["T_world_from_a_goal"], float)
+    return np.linalg.inv(T_wc) @ T_w_goal @ np.linalg.inv(T_w_obs) @ T_wc
+
+
+def pour_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
+    """Pouring success (fraction of balls that land in the target) of the manipulator moved by
+    ``T_goal_from_observed`` (camera frame) in simulated ``scene``."""
+    from semcorr.sim import asset_from_meta, evaluate_pour
+
+    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
+    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
+    T_w_goal = T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
+    mug_a = asset_from_meta(scene.meta["asset_a"], asset_cache)
+    mug_b = asset_from_meta(scene.meta["asset_b"], asset_cache)
+    return evaluate_pour(mug_a, mug_b, T_w_goal, np.asarray(scene.meta["T_world_from_b"], float))
+
+
+def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
+    """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path)."""
+    import lightning as L
+    from lightning.pytorch.loggers import WandbLogger
+
+    from semcorr.model.data import CrossPoseDataModule
+    from semcorr.model.module import CrossPoseModule
+
+    data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed)
+    data.add_pairs(pairs)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = CrossPoseModule(model=cfg.model, feature_dim=data.feature_dim, lr=cfg.lr)
+    logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
+    trainer = L.Trainer(
+        max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
+        enable_checkpointing=False, log_every_n_steps=10, accelerator="auto", devices=1,
+    )
+    trainer.fit(module, datamodule=data)
+    ckpt = run_dir / "model.ckpt"
+    trainer.save_checkpoint(ckpt)
+    return module, ckpt
+
+
+def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
+    import cv2
+
+    from semcorr.inference import draw_prediction, predict_scene, transfer_regions
+    from semcorr.model.data import TrainingPair
+    from semcorr.perception.io import save_demonstration, save_scene
+    from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
+    from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
+    from semcorr.sim import DemoConfig, generate_mugs, make_pour_demo, make_pour_scene
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    def lap(name: str, t0: float) -> None:
+        timings[name] = round(time.perf_counter() - t0, 2)
+        _log(f"{name}: {timings[name]:.1f} s")
+
+    t0 = time.perf_counter()
+    train_mugs = generate_mugs("train", 2, seed=cfg.seed)
+    test_mugs = generate_mugs("test", 2, seed=cfg.seed)
+    sim_cfg = DemoConfig(setting=cfg.setting, render_trajectory=False)
+    demo = make_pour_demo(train_mugs[0], train_mugs[1], seed=cfg.seed, config=sim_cfg)
+    scene = make_pour_scene(test_mugs[0], test_mugs[1], seed=cfg.seed + 1000, config=sim_cfg)
+    save_demonstration(demo, run_dir / "demo")
+    save_scene(scene, run_dir / "scene")
+    lap("simulate demo + novel scene", t0)
+
+    t0 = time.perf_counter()
+    backbone = create_backbone(cfg.backbone)
+    roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
+    roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(cfg.tracker))
+    pair = TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start,
+                        meta={"source": str(run_dir / "demo"), "backbone": cfg.backbone})
+    lap(f"region of interaction + {cfg.backbone} features ({len(roi.a)} + {len(roi.b)} points)", t0)
+
+    t0 = time.perf_counter()
+    module, ckpt = fit_pairs([pair], cfg, run_dir)
+    lap(f"fit {cfg.model} ({cfg.steps} steps)", t0)
+
+    t0 = time.perf_counter()
+    if cfg.novel_roi == "oracle":
+        regions = oracle_regions(scene, roi_estimator)
+    else:
+        matcher = create_part_matcher(cfg.part_matcher)
+        regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
+    prediction = predict_scene(module, scene, regions, backbone)
+    lap(f"transfer regions ({regions.source}) + predict", t0)
+
+    t0 = time.perf_counter()
+    result = pour_score(scene, prediction.T_goal_from_observed)
+    oracle = pour_score(scene, observed_to_oracle_goal(scene))
+    lap("pouring simulation", t0)
+
+    full_a = cloud_from_scene(scene, scene.mask_a, None)
+    line = (f"one-shot Mug-Pour on novel mugs: {100 * result.success:.0f}% of balls poured "
+            f"(oracle pose {100 * oracle.success:.0f}%{', collision' if result.collision else ''})")
+    picture = draw_prediction(scene, prediction, full_a.points, text=f"poured {100 * result.success:.0f}%")
+    ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    atomic_write_bytes(run_dir / "prediction.png", png.tobytes())
+    atomic_write_text(run_dir / "prediction.json", json.dumps({
+        "T_goal_from_observed": prediction.T_goal_from_observed.tolist(),
+        "frame": "camera (OpenCV: x right, y down, z forward), metres",
+        "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
+        "regions": {"source": regions.source, "score_manipulator": regions.score_a,
+                    "score_manipulandum": regions.score_b},
+        "refinement": None,
+    }, indent=2))
+    summary = {
+        "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
+        "oracle_success": oracle.success, "config": asdict(cfg), "checkpoint": str(ckpt),
+        "timings_s": timings, "seconds": round(time.perf_counter() - t_start, 1), "result": line,
+    }
+    atomic_write_text(run_dir / "result.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    defaults = OneShotConfig()
+    parser = argparse.ArgumentParser(prog="semcorr demo", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run_dir", default=None, help="output folder (default runs/demo-<timestamp>)")
+    parser.add_argument("--plugin", "--backbone", dest="backbone", default=defaults.backbone,
+                        help=f"feature backbone (default {defaults.backbone})")
+    parser.add_argument("--model", default=defaults.model, help="cross-pose model plugin")
+    parser.add_argument("--part-matcher", default=defaults.part_matcher, help="part matcher plugin")
+    parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default=defaults.novel_roi,
+                        help="regions on the novel pair: transferred by the part matcher, or the oracle's")
+    parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
+    parser.add_argument("--d-thres", type=float, default=defaults.d_thres, help="contact threshold, metres")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    ns = parser.parse_args(argv)
+    if ns.steps < 1:
+        parser.error(f"--steps must be >= 1, got {ns.steps}")
+    cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
+                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed)
+    run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")
+    summary = run(cfg, run_dir)
+    print(summary["result"])
+    print(f"picture: {run_dir / 'prediction.png'}   details: {run_dir / 'result.json'}")
+    return 0

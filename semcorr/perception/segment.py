@@ -1,0 +1,229 @@
+"""Unsupervised object masks for a novel RGB-D scene and manipulator / manipulandum role assignment.
+
+:func:`plane_cluster` back-projects every valid depth pixel (camera frame, metres), fits the dominant plane
+(the table) with open3d RANSAC, keeps the points on the camera side of it by more than
+``SegmentSettings.plane_distance`` and clusters those with open3d DBSCAN. Clusters within the size limits
+become (H, W) bool masks, largest first.
+
+:func:`assign_roles` decides which candidate is the manipulator A and which the manipulandum B by comparing
+per-point descriptors of each candidate with the demonstration objects' descriptors (Hungarian assignment
+on the 2 × K similarity matrix). :func:`backbone_features_fn` builds the per-candidate descriptor function
+from a backbone, sampling one feature map cropped around all candidates as the demo pipeline does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from semcorr.perception.backproject import MAX_DEPTH, MIN_DEPTH, backproject
+from semcorr.types import Intrinsics, RGBDFrame, Scene
+
+_TRY = ("try a smaller SegmentSettings.min_cluster_points, a larger cluster_eps (joins sparse objects), a "
+        "smaller plane_distance (keeps low objects), or check that both objects are in view")
+
+
+@dataclass(frozen=True)
+class SegmentSettings:
+    """Plane removal and clustering settings (metres unless noted).
+
+    ``plane_distance``: RANSAC inlier distance; points closer than this to the plane (or below it) are table.
+    ``plane_max_points``: the plane is fitted on at most this many random valid points (seeded), then
+    applied to all. ``cluster_eps`` / ``cluster_min_points``: DBSCAN neighbourhood radius and density.
+    ``min_cluster_points`` / ``max_cluster_points``: clusters outside this size (points) are dropped;
+    ``max_extent``: clusters with a bounding-box diagonal above this are dropped (walls, table edges).
+    """
+
+    min_depth: float = MIN_DEPTH
+    max_depth: float = MAX_DEPTH
+    plane_distance: float = 0.006
+    ransac_n: int = 3
+    ransac_iterations: int = 500
+    plane_max_points: int = 50_000
+    cluster_eps: float = 0.012
+    cluster_min_points: int = 10
+    min_cluster_points: int = 300
+    max_cluster_points: int | None = None
+    max_extent: float = 0.6
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("plane_distance", "cluster_eps", "max_extent"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SegmentSettings.{name} must be > 0 metres, got {getattr(self, name)}")
+        for name in ("ransac_n", "ransac_iterations", "plane_max_points", "cluster_min_points", "min_cluster_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SegmentSettings.{name} must be >= 1, got {getattr(self, name)}")
+
+
+def fit_table_plane(points: np.ndarray, settings: SegmentSettings = SegmentSettings()) -> np.ndarray:
+    """(4,) plane ``(a, b, c, d)`` with unit normal ``(a, b, c)``, ``a x + b y + c z + d = 0``, fitted by
+    RANSAC to (N, 3) camera-frame points (metres) and oriented so the camera (origin) is on the positive
+    side (``d > 0``): the signed distance ``points @ n + d`` is the height above the table."""
+    import open3d as o3d
+
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < settings.ransac_n:
+        raise ValueError(f"fit_table_plane: need (N, 3) points with N >= {settings.ransac_n}, got {points.shape}; "
+                         "the depth image has too few valid pixels (check depth units and min/max_depth)")
+    rng = np.random.default_rng(settings.seed)
+    if len(points) > settings.plane_max_points:
+        points = points[rng.choice(len(points), settings.plane_max_points, replace=False)]
+    o3d.utility.random.seed(int(settings.seed))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    plane, _ = pcd.segment_plane(float(settings.plane_distance), int(settings.ransac_n),
+                                 int(settings.ransac_iterations))
+    plane = np.asarray(plane, dtype=np.float64)
+    plane /= max(np.linalg.norm(plane[:3]), 1e-12)
+    return plane if plane[3] >= 0 else -plane
+
+
+def plane_cluster(frame: RGBDFrame, intrinsics: Intrinsics, settings: SegmentSettings = SegmentSettings()
+                  ) -> list[np.ndarray]:
+    """Object candidate masks of a frame with no masks: table-plane removal + DBSCAN.
+
+    Returns a list of (H, W) bool masks, one per cluster above the table with
+    ``min_cluster_points <= size <= max_cluster_points`` and extent ``<= max_extent``, largest first
+    (may be empty). A mask holds exactly the pixels of its cluster's points (table-contact pixels within
+    ``plane_distance`` of the plane are left out).
+    """
+    import open3d as o3d
+
+    depth = np.asarray(frame.depth)
+    if depth.ndim != 2:
+        raise ValueError(f"plane_cluster: frame.depth must be (H, W) metres, got shape {depth.shape}")
+    points, pixels = backproject(depth, intrinsics, None, settings.min_depth, settings.max_depth)
+    plane = fit_table_plane(points, settings)
+    above = points.astype(np.float64) @ plane[:3] + plane[3] > settings.plane_distance
+    pts, pix = points[above], pixels[above]
+    if len(pts) == 0:
+        return []
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    labels = np.asarray(pcd.cluster_dbscan(float(settings.cluster_eps), int(settings.cluster_min_points)))
+    masks: list[tuple[int, np.ndarray]] = []
+    for label in np.unique(labels[labels >= 0]):
+        sel = labels == label
+        n = int(sel.sum())
+        if n < settings.min_cluster_points or (settings.max_cluster_points is not None
+                                               and n > settings.max_cluster_points):
+            continue
+        if np.linalg.norm(np.ptp(pts[sel], axis=0)) > settings.max_extent:
+            continue
+        mask = np.zeros(depth.shape, dtype=bool)
+        mask[pix[sel, 0], pix[sel, 1]] = True
+        masks.append((n, mask))
+    masks.sort(key=lambda item: -item[0])
+    return [m for _, m in masks]
+
+
+@dataclass(frozen=True)
+class RoleAssignment:
+    """Which candidate is the manipulator (``index_a``) and which the manipulandum (``index_b``).
+
+    ``similarity``: (2, K) mean best-match cosine similarity of each candidate's descriptors to demo A (row 0)
+    and demo B (row 1). ``margin``: assignment score minus the swapped assignment's (0 = ambiguous).
+    """
+
+    mask_a: np.ndarray
+    mask_b: np.ndarray
+    index_a: int
+    index_b: int
+    similarity: np.ndarray
+    margin: float
+
+
+def _unit(features: np.ndarray, what: str, eps: float = 1e-12) -> np.ndarray:
+    f = np.asarray(features, dtype=np.float32)
+    if f.ndim != 2 or f.shape[0] == 0 or f.shape[1] == 0:
+        raise ValueError(f"assign_roles: {what} must be (N, C) descriptors with N, C > 0, got shape {f.shape}")
+    return f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), eps)
+
+
+def _subsample(f: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return f if len(f) <= n else f[rng.choice(len(f), n, replace=False)]
+
+
+def set_similarity(features: np.ndarray, reference: np.ndarray) -> float:
+    """Mean over the rows of ``features`` (N, C) of the best cosine similarity to any row of ``reference``
+    (M, C): how well one object's descriptors are explained by another's (in [-1, 1])."""
+    return float((_unit(features, "features") @ _unit(reference, "reference").T).max(axis=1).mean())
+
+
+def _require_two(candidates: Sequence[np.ndarray]) -> None:
+    if len(candidates) < 2:
+        raise ValueError(f"assign_roles: found {len(candidates)} object cluster(s), the demo has two objects "
+                         f"(manipulator and manipulandum) — a scene without the objects the demo has? {_TRY}")
+
+
+def assign_roles(
+    candidates: Sequence[np.ndarray],
+    scene_features_fn: Callable[[np.ndarray], np.ndarray],
+    demo_features_a: np.ndarray,
+    demo_features_b: np.ndarray,
+    max_points: int = 1024,
+    seed: int = 0,
+) -> RoleAssignment:
+    """Pick the manipulator and manipulandum among candidate masks by descriptor similarity to the demo.
+
+    ``scene_features_fn(mask)`` gives (N, C) per-point descriptors of one candidate (e.g.
+    :func:`backbone_features_fn`); ``demo_features_a`` / ``demo_features_b``: (N_a, C) / (N_b, C) descriptors of
+    the demonstration's manipulator / manipulandum (same backbone). Each set is subsampled (seeded) to at
+    most ``max_points``; the (2, K) matrix of :func:`set_similarity` is assigned with the Hungarian method
+    (scipy ``linear_sum_assignment``), maximising total similarity.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    candidates = list(candidates)
+    _require_two(candidates)
+    rng = np.random.default_rng(seed)
+    ref = [_subsample(_unit(demo_features_a, "demo_features_a"), max_points, rng),
+           _subsample(_unit(demo_features_b, "demo_features_b"), max_points, rng)]
+    if ref[0].shape[1] != ref[1].shape[1]:
+        raise ValueError(f"assign_roles: demo_features_a has C={ref[0].shape[1]}, demo_features_b C={ref[1].shape[1]}; "
+                         "compute both with the same backbone")
+    sim = np.zeros((2, len(candidates)))
+    for k, mask in enumerate(candidates):
+        f = _unit(scene_features_fn(mask), f"scene_features_fn(candidate {k})")
+        if f.shape[1] != ref[0].shape[1]:
+            raise ValueError(f"assign_roles: candidate {k} descriptors have C={f.shape[1]}, the demo's "
+                             f"C={ref[0].shape[1]}; use the same backbone and settings for scene and demo")
+        f = _subsample(f, max_points, rng)
+        sim[:, k] = [set_similarity(f, r) for r in ref]
+    rows, cols = linear_sum_assignment(sim, maximize=True)
+    ia, ib = int(cols[list(rows).index(0)]), int(cols[list(rows).index(1)])
+    margin = float(sim[0, ia] + sim[1, ib] - sim[0, ib] - sim[1, ia])
+    return RoleAssignment(np.asarray(candidates[ia], bool), np.asarray(candidates[ib], bool), ia, ib, sim, margin)
+
+
+def backbone_features_fn(frame: RGBDFrame, intrinsics: Intrinsics, candidates: Sequence[np.ndarray], backbone,
+                         feature_settings=None, cache=None,
+                         min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH
+                         ) -> Callable[[np.ndarray], np.ndarray]:
+    """``mask -> (N, C)`` unit descriptors of the mask's valid-depth pixels, sampled from one feature map of
+    ``backbone`` computed on ``frame.color`` cropped around all ``candidates`` (see
+    :func:`semcorr.perception.features.extract_features`; ``cache``: a FeatureCache or None)."""
+    from semcorr.perception.features import extract_features
+
+    fmap = extract_features(frame.color, backbone, list(candidates), feature_settings, cache)
+
+    def features(mask: np.ndarray) -> np.ndarray:
+        _, pixels = backproject(frame.depth, intrinsics, mask, min_depth, max_depth)
+        return fmap.sample(pixels)
+
+    return features
+
+
+def segment_scene(scene: Scene, backbone, demo_features_a: np.ndarray, demo_features_b: np.ndarray,
+                  settings: SegmentSettings = SegmentSettings(), feature_settings=None, cache=None) -> Scene:
+    """``scene`` with ``mask_a`` / ``mask_b`` found unsupervised (:func:`plane_cluster` +
+    :func:`assign_roles` with ``backbone`` descriptors); ``meta["segmentation"]`` keeps the scores."""
+    candidates = plane_cluster(scene.frame, scene.intrinsics, settings)
+    _require_two(candidates)  # before running the backbone
+    fn = backbone_features_fn(scene.frame, scene.intrinsics, candidates, backbone, feature_settings, cache,
+                              settings.min_depth, settings.max_depth)
+    roles = assign_roles(candidates, fn, demo_features_a, demo_features_b, seed=settings.seed)
+    meta = {**scene.meta, "segmentation": {"method": "plane_cluster", "n_candidates": len(candidates),
+                                           "similarity": roles.similarity.tolist(), "margin": roles.margin}}
+    return Scene(scene.frame, scene.intrinsics, roles.mask_a, roles.mask_b, scene.name, meta)

@@ -1,0 +1,34 @@
+"""PyBullet simulation for the Mug-Pour and Mug-Rack benchmarks (paper section V-A), on generated assets.
+
+* :mod:`~semcorr.sim.assets` — procedural mugs (``"train"`` / ``"test"`` families), racks, user meshes; cached.
+* :mod:`~semcorr.sim.textures` — random image textures.
+* :mod:`~semcorr.sim.world` — one DIRECT pybullet client per evaluation, camera, RGB-D + mask rendering.
+* :mod:`~semcorr.sim.oracle` — scripted interaction poses (pour, hang).
+* :mod:`~semcorr.sim.pour`, :mod:`~semcorr.sim.rack` — evaluators.
+* :mod:`~semcorr.sim.demos` — demonstrations and novel scenes as :class:`semcorr.types.Demonstration` / ``Scene``.
+
+The main functions are re-exported here and imported on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "generate_mug": "assets", "generate_mugs": "assets", "generate_rack": "assets", "user_object": "assets",
+    "MugParams": "assets", "MugGeometry": "assets", "ObjectAsset": "assets", "RackParams": "assets",
+    "SimWorld": "world", "Camera": "world",
+    "pour_pose": "oracle", "hang_pose": "oracle",
+    "evaluate_pour": "pour", "PourConfig": "pour", "evaluate_rack": "rack", "RackConfig": "rack",
+    "make_pour_demo": "demos", "make_rack_demo": "demos", "make_pour_scene": "demos", "make_rack_scene": "demos",
+    "DemoConfig": "demos", "asset_from_meta": "demos",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"semcorr.sim.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'semcorr.sim' has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

@@ -1,0 +1,94 @@
+"""Scripted oracle: interaction poses computed from known geometry (world frame, metres).
+
+* Pouring (:func:`pour_pose`): the manipulator mug A is tilted by ``tilt_deg`` about its own y axis so its
+  mouth faces away from the handle (−x side goes down); it is yawed so the pour direction points along
+  ``approach_yaw`` in the target's frame, and translated so its mouth's centre lies ``mouth_offset`` m
+  before the target's axis (towards A) at ``clearance`` m above the target's rim (A's lowest point).
+* Hanging (:func:`hang_pose`): A's handle opening axis (+y) is aligned with a peg, the opening threaded onto
+  the peg ``post_clearance`` m beyond A's body radius from the post, rotated about the peg so A's centre of
+  mass hangs below the opening, and the opening's far edge rests ``gap`` m above the peg.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from semcorr.sim.assets import MugGeometry, ObjectAsset, RackParams, rack_params
+
+
+def _rot(axis: str, angle: float) -> np.ndarray:
+    return Rotation.from_euler(axis, angle).as_matrix()
+
+
+def _T(R: np.ndarray, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def rim_points(geom: MugGeometry, n: int = 64) -> np.ndarray:
+    """(n, 3) points on the outer rim circle in the mug frame."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r = geom.outer_radius_top
+    return np.stack([r * np.cos(a), r * np.sin(a), np.full(n, geom.rim_height)], axis=1)
+
+
+def pour_pose(mug_a: ObjectAsset, mug_b: ObjectAsset, T_world_from_b: np.ndarray, *, tilt_deg: float = 115.0,
+              approach_yaw: float = 0.0, clearance: float = 0.008, mouth_offset: float = 0.005,
+              lowest_points: np.ndarray | None = None) -> np.ndarray:
+    """(4, 4) T_world_from_a at which A pours into B (see the module docstring).
+
+    ``approach_yaw`` (rad, about B's z): direction from B's axis towards A's body. ``lowest_points``: (N, 3)
+    points of A (mug frame) used to find its lowest point after tilting (default: its rim and body corners).
+    """
+    ga, gb = mug_a.require_geometry("pour_pose"), mug_b.require_geometry("pour_pose")
+    # tilt about y: A's mouth turns to face world −x (its −x lip lowest) and its body lies on the +x side
+    # of the mouth; the yaw then turns the body towards ``approach_yaw``
+    R = _rot("z", approach_yaw) @ _rot("y", -np.deg2rad(tilt_deg))
+    if lowest_points is None:
+        r0 = ga.inner_radius_bottom + (ga.outer_radius_top - ga.inner_radius_top)
+        a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+        base = np.stack([r0 * np.cos(a), r0 * np.sin(a), np.zeros_like(a)], axis=1)
+        lowest_points = np.concatenate([rim_points(ga), base])
+    mouth = R @ np.array([0.0, 0.0, ga.rim_height])
+    low = (lowest_points @ R.T)[:, 2].min()
+    toward_a = np.array([np.cos(approach_yaw), np.sin(approach_yaw), 0.0])
+    goal_mouth_xy = toward_a * mouth_offset
+    t = np.array([goal_mouth_xy[0] - mouth[0], goal_mouth_xy[1] - mouth[1], gb.rim_height + clearance - low])
+    return np.asarray(T_world_from_b) @ _T(R, t)
+
+
+def hang_pose(mug: ObjectAsset, rack: ObjectAsset | RackParams, T_world_from_rack: np.ndarray, *, peg: int = 0,
+              post_clearance: float = 0.012, gap: float = 0.002, flip: bool = False) -> np.ndarray:
+    """(4, 4) T_world_from_mug hanging ``mug`` by its handle on peg ``peg`` of ``rack``."""
+    g = mug.require_geometry("hang_pose")
+    if g.handle_center is None or g.handle_opening is None:
+        raise ValueError(f"hang_pose needs handle_center/handle_opening in the geometry of {mug.name!r}")
+    params = rack if isinstance(rack, RackParams) else rack_params(rack)
+    if not 0 <= peg < len(params.pegs):
+        raise ValueError(f"peg index {peg} out of range: rack has {len(params.pegs)} pegs")
+    pg = params.pegs[peg]
+    start, d = pg.start_and_direction()
+    body_r = max(g.outer_radius_top, g.inner_radius_bottom + (g.outer_radius_top - g.inner_radius_top))
+    along = params.post_radius + body_r + post_clearance
+    if along > pg.length - 0.01:
+        raise ValueError(f"peg {peg} ({pg.length:.3f} m) too short for mug {mug.name!r} (needs {along + 0.01:.3f} m)")
+    hc, com = np.asarray(g.handle_center), np.asarray(g.center_of_mass)
+    v = com - hc
+    v[1] = 0.0
+    v /= max(np.linalg.norm(v), 1e-9)
+    down = np.array([0.0, 0.0, -1.0])
+    t = down - down.dot(d) * d
+    t /= max(np.linalg.norm(t), 1e-9)
+    y_axis = -d if flip else d
+    ey = np.array([0.0, 1.0, 0.0])
+    src = np.stack([ey, v, np.cross(ey, v)], axis=1)
+    dst = np.stack([y_axis, t, np.cross(y_axis, t)], axis=1)
+    R = dst @ src.T
+    # the opening's far edge (away from the centre of mass) rests on the peg
+    half = 0.5 * g.handle_opening[0]
+    contact_local = hc - v * max(half - pg.radius - gap, 0.0)
+    peg_point = start + d * along
+    T_rack_from_mug = _T(R, peg_point - R @ contact_local)
+    return np.asarray(T_world_from_rack) @ T_rack_from_mug

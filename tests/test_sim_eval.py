@@ -1,0 +1,169 @@
+"""Oracle poses and the Mug-Pour / Mug-Rack evaluators (sanity figures of benchmarks/sim_sanity.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from semcorr.sim.assets import generate_mug, generate_rack, rack_params
+from semcorr.sim.oracle import hang_pose, pour_pose
+from semcorr.sim.pour import PourConfig, ball_grid, evaluate_pour, inside_mug
+from semcorr.sim.rack import evaluate_rack
+from semcorr.sim.world import transform_points
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("assets")
+    train = [generate_mug("train", i, 0, cache) for i in range(2)]
+    test = [generate_mug("test", i, 0, cache) for i in range(2)]
+    racks = [generate_rack(i, 0, cache) for i in range(2)]
+    return {"train": train, "test": test, "racks": racks}
+
+
+def _T(t, rot=None):
+    T = np.eye(4)
+    if rot is not None:
+        T[:3, :3] = rot
+    T[:3, 3] = t
+    return T
+
+
+T_B = _T([0.05, 0.02, 0.0], Rotation.from_euler("z", 0.4).as_matrix())
+
+
+def test_ball_grid_is_inside_the_cavity(assets):
+    g = assets["test"][0].geometry
+    pts = ball_grid(g, 100, 0.005)
+    assert pts.shape == (100, 3) and inside_mug(g, pts).all()
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(100)
+    assert d.min() >= 0.01  # no overlapping balls
+    r = np.linalg.norm(pts[:, :2], axis=1)
+    assert (r + 0.005 < g.inner_radius(pts[:, 2])).all() and (pts[:, 2] - 0.005 > g.floor_height).all()
+    with pytest.raises(ValueError, match="holds only"):
+        ball_grid(g, 10000, 0.005)
+    assert not inside_mug(g, np.array([[0, 0, g.rim_height + 0.01], [g.inner_radius_top + 0.01, 0, 0.05]])).any()
+
+
+def test_pour_pose_geometry(assets):
+    a, b = assets["train"][0], assets["test"][1]
+    T = pour_pose(a, b, T_B, tilt_deg=115, approach_yaw=1.0, clearance=0.008)
+    z_a = T[:3, 2]
+    assert np.degrees(np.arccos(z_a[2])) == pytest.approx(115)  # tilted beyond horizontal
+    v = trimesh.load(a.mesh_path, force="mesh").vertices
+    in_b = transform_points(np.linalg.inv(T_B) @ T, v)
+    assert in_b[:, 2].min() > b.geometry.rim_height + 0.004  # all of A above B's rim: no collision
+    mouth = transform_points(np.linalg.inv(T_B) @ T, np.array([[0, 0, a.geometry.rim_height]]))[0]
+    assert np.linalg.norm(mouth[:2]) < 0.5 * b.geometry.inner_radius_top  # mouth over B's opening
+    handle = transform_points(np.linalg.inv(T_B) @ T, np.array([a.geometry.handle_center]))[0]
+    assert handle[2] > mouth[2]  # handle side up, lip down
+
+
+def test_hang_pose_threads_the_handle_on_the_peg(assets):
+    mug, rack = assets["test"][0], assets["racks"][0]
+    T_r = _T([0.0, 0.1, 0.0], Rotation.from_euler("z", 0.3).as_matrix())
+    peg = rack_params(rack).pegs[0]
+    T = hang_pose(mug, rack, T_r, peg=0)
+    start, d = peg.start_and_direction()
+    start_w, d_w = T_r[:3, :3] @ start + T_r[:3, 3], T_r[:3, :3] @ d
+    assert np.isclose(abs(T[:3, 1] @ d_w), 1)  # handle axis (y) along the peg
+    hc = T[:3, :3] @ np.asarray(mug.geometry.handle_center) + T[:3, 3]
+    off = hc - start_w
+    dist_to_axis = np.linalg.norm(off - off.dot(d_w) * d_w)
+    assert dist_to_axis < 0.5 * mug.geometry.handle_opening[0]  # peg passes through the opening
+    com = T[:3, :3] @ np.asarray(mug.geometry.center_of_mass) + T[:3, 3]
+    assert com[2] < hc[2]  # body hangs below the handle
+    with pytest.raises(ValueError, match="out of range"):
+        hang_pose(mug, rack, T_r, peg=7)
+
+
+def test_pour_collision_scores_zero(assets):
+    a, b = assets["train"]
+    sunk = _T(T_B[:3, 3] + [0.0, 0.0, -0.02])  # A through the table, overlapping B
+    r = evaluate_pour(a, b, sunk, T_B)
+    assert r.collision and r.success == 0 and r.penetration > 0.003
+    T_far = _T([0.4, 0.4, 0.0])  # standing on the table far away: touching, not penetrating
+    assert not evaluate_pour(a, b, T_far, T_B, PourConfig(n_balls=10, pour_s=0.25)).collision
+
+
+def test_pour_needs_geometry(assets, tmp_path):
+    from semcorr.sim.assets import user_object
+
+    user = user_object(assets["train"][0].mesh_path, decompose=False)
+    with pytest.raises(ValueError, match="geometry"):
+        evaluate_pour(user, assets["train"][1], np.eye(4), T_B)
+
+
+def test_rack_collision_and_fall_score_zero(assets):
+    mug, rack = assets["train"][0], assets["racks"][0]
+    T_r = _T([0.0, 0.0, 0.0])
+    inside_post = _T([0.0, 0.0, 0.1])
+    r = evaluate_rack(mug, rack, inside_post, T_r)
+    assert r.collision and r.success == 0
+    beside = _T([0.3, 0.3, 0.05])  # released in the air away from the rack: falls onto the table
+    r = evaluate_rack(mug, rack, beside, T_r)
+    assert not r.collision and r.touches_table and not r.on_rack and r.success == 0
+    on_base = _T([0.06, 0.0, rack_params(rack).base_thickness + 0.01])  # lands on the base plate: not hanging
+    r = evaluate_rack(mug, rack, on_base, T_r)
+    assert not r.collision and r.touches_table and r.at_rest and r.success == 0
+
+
+def _pairs(assets):
+    tr, te = assets["train"], assets["test"]
+    return [(tr[0], tr[1]), (te[0], te[1]), (tr[1], te[0]), (te[1], tr[0])]
+
+
+@pytest.mark.slow
+def test_pour_oracle_scores_high(assets):
+    scores = []
+    for k, (a, b) in enumerate(_pairs(assets)):
+        r = evaluate_pour(a, b, pour_pose(a, b, T_B, approach_yaw=0.5 + 1.3 * k), T_B)
+        assert not r.collision
+        scores.append(r.success)
+    assert np.mean(scores) >= 0.9, scores
+
+
+@pytest.mark.slow
+def test_pour_upright_and_random_poses_score_zero(assets):
+    a, b = assets["train"][0], assets["test"][0]
+    upright = _T(T_B[:3, 3] + [0, 0, b.geometry.rim_height + 0.01])
+    assert evaluate_pour(a, b, upright, T_B).success <= 0.02
+    rng = np.random.default_rng(0)
+    rand = []
+    for k in range(3):
+        T = _T(T_B[:3, 3] + [*rng.uniform(-0.25, 0.25, 2), rng.uniform(0.12, 0.3)],
+               Rotation.random(random_state=k).as_matrix())
+        rand.append(evaluate_pour(a, b, T, T_B).success)
+    assert np.mean(rand) <= 0.05, rand
+
+
+@pytest.mark.slow
+def test_pour_camera_frame_input_matches_world(assets):
+    a, b = assets["test"]
+    T_wa = pour_pose(a, b, T_B)
+    T_wc = _T([0.1, -0.7, 0.7], Rotation.from_euler("x", -135, degrees=True).as_matrix())
+    T_cw = np.linalg.inv(T_wc)
+    r_world = evaluate_pour(a, b, T_wa, T_B, PourConfig(n_balls=40))
+    r_cam = evaluate_pour(a, b, T_cw @ T_wa, T_cw @ T_B, PourConfig(n_balls=40), T_world_from_camera=T_wc)
+    assert r_world.success >= 0.9 and abs(r_world.success - r_cam.success) <= 0.05
+
+
+@pytest.mark.slow
+def test_rack_oracle_hangs_every_mug(assets):
+    results = []
+    for rack in assets["racks"]:
+        T_r = _T([0.02, 0.05, 0.0], Rotation.from_euler("z", -0.7).as_matrix())
+        for mug in assets["train"] + assets["test"]:
+            for peg in range(len(rack_params(rack).pegs)):
+                r = evaluate_rack(mug, rack, hang_pose(mug, rack, T_r, peg=peg), T_r)
+                results.append(r.success)
+    assert np.mean(results) >= 0.95, results
+    # a random pose near the rack does not hang
+    rng = np.random.default_rng(1)
+    mug, rack = assets["test"][0], assets["racks"][0]
+    rand = [evaluate_rack(mug, rack, _T([*rng.uniform(-0.2, 0.2, 2), rng.uniform(0.1, 0.35)],
+                                        Rotation.random(random_state=k).as_matrix()), np.eye(4)).success
+            for k in range(5)]
+    assert np.mean(rand) <= 0.2, rand
