@@ -11,7 +11,7 @@ from typing import Any
 
 from lightning.pytorch.cli import LightningCLI
 
-from semcorr.model.data import CrossPoseDataModule
+from semcorr.model.demo_data import DemoDataModule
 from semcorr.model.module import CrossPoseModule
 
 
@@ -30,7 +30,7 @@ class SemcorrLightningCLI(LightningCLI):
         trainer_defaults.update(kwargs.pop("trainer_defaults", {}))
         super().__init__(
             CrossPoseModule,
-            CrossPoseDataModule,
+            DemoDataModule,
             args=args,
             trainer_defaults=trainer_defaults,
             save_config_kwargs={"overwrite": True},

@@ -91,3 +91,48 @@ def test_run_dir_option_is_taken_out():
     assert run_dir == "r/2" and rest == []
     run_dir, _ = pop_run_dir([], "fit")
     assert run_dir.startswith("runs/fit-")
+
+
+SMOKE = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml")
+
+
+def test_print_config_round_trips(capsys, tmp_path):
+    import yaml
+
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "--config", SMOKE, "--plugin", "tiny_test", "--data.steps", "7", "--print_config"])
+    assert done.value.code == 0
+    printed = capsys.readouterr().out
+    cfg = yaml.safe_load(printed)
+    assert cfg["data"]["backbone"] == "tiny_test" and cfg["data"]["steps"] == 7
+    assert "max_steps" not in cfg["trainer"]  # derived from data.steps, not a separate setting
+    assert cfg["model"]["model"] == "semcorr" and cfg["data"]["synthetic_pairs"] == 2
+    saved = tmp_path / "printed.yaml"
+    saved.write_text(printed)
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", str(saved), "--print_config"])
+    assert yaml.safe_load(capsys.readouterr().out) == cfg
+
+
+def test_fit_rejects_an_unknown_model_name(tmp_path, capsys):
+    from semcorr.registry import UnknownPluginError
+
+    with pytest.raises(UnknownPluginError, match="Did you mean: semcorr"):
+        main(["fit", "--config", SMOKE, "--model.model", "semcor", "--run_dir", str(tmp_path / "run")])
+
+
+@pytest.mark.slow
+def test_fit_writes_config_checkpoint_and_wandb_files_into_the_run_folder(tmp_path):
+    run = tmp_path / "run"
+    assert main(["fit", "--config", SMOKE, "--data.steps", "3", "--data.val_transforms", "2",
+                 "--trainer.enable_progress_bar", "false", "--run_dir", str(run)]) == 0
+    import yaml
+
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["data"]["steps"] == 3 and saved["trainer"]["default_root_dir"] == str(run)
+    assert list(run.rglob("*.ckpt")), "no checkpoint in the run folder"
+    assert list((run / "wandb").glob("offline-run-*")), "no offline W&B run in the run folder"
+    from semcorr.model.module import CrossPoseModule
+
+    module = CrossPoseModule.load_from_checkpoint(next(run.rglob("*.ckpt")), map_location="cpu")
+    assert module.hparams.model == "semcorr" and module.feature_dim == 16

@@ -42,6 +42,7 @@ class OneShotConfig:
     lr: float = 1e-4
     seed: int = 0
     setting: str = "upright"
+    refine: bool = True
 
 
 def _log(message: str) -> None:
@@ -152,14 +153,26 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
     prediction = predict_scene(module, scene, regions, backbone)
-    lap(f"transfer regions ({regions.source}) + predict", t0)
+    full_a = cloud_from_scene(scene, scene.mask_a, None)
+    refinement = None
+    if cfg.refine:
+        from semcorr.refine import refine_pose
+
+        full_b = cloud_from_scene(scene, scene.mask_b, None)
+        refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
+        refinement = {
+            "applied": bool(refined.applied), "correction_m": [float(x) for x in refined.correction],
+            "penetration_before_m": float(refined.penetration_before),
+            "penetration_after_m": float(refined.penetration_after), "iterations": int(refined.iterations),
+        }
+        prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
+    lap(f"transfer regions ({regions.source}) + predict{' + refine' if cfg.refine else ''}", t0)
 
     t0 = time.perf_counter()
     result = pour_score(scene, prediction.T_goal_from_observed)
     oracle = pour_score(scene, observed_to_oracle_goal(scene))
     lap("pouring simulation", t0)
 
-    full_a = cloud_from_scene(scene, scene.mask_a, None)
     line = (f"one-shot Mug-Pour on novel mugs: {100 * result.success:.0f}% of balls poured "
             f"(oracle pose {100 * oracle.success:.0f}%{', collision' if result.collision else ''})")
     picture = draw_prediction(scene, prediction, full_a.points, text=f"poured {100 * result.success:.0f}%")
@@ -171,7 +184,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
         "regions": {"source": regions.source, "score_manipulator": regions.score_a,
                     "score_manipulandum": regions.score_b},
-        "refinement": None,
+        "refinement": refinement,
     }, indent=2))
     summary = {
         "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
@@ -195,11 +208,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
     parser.add_argument("--d-thres", type=float, default=defaults.d_thres, help="contact threshold, metres")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
+                        help="collision-free refinement of the predicted pose (default on)")
     ns = parser.parse_args(argv)
     if ns.steps < 1:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
     cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
-                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed)
+                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine)
     run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")
     summary = run(cfg, run_dir)
     print(summary["result"])

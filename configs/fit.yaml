@@ -1,0 +1,24 @@
+# Train on recorded demonstrations (docs/data-format.md) with the paper's settings:
+#   semcorr fit --config configs/fit.yaml --data.demos '[path/to/demo1, path/to/demo2]'
+#   semcorr fit --config configs/fit.yaml --plugin dino_vits8 ...      # another feature backbone
+seed_everything: 0
+model:
+  model: semcorr            # or taxpose (the baseline)
+  lr: 0.0001                # paper
+  lambda_disp: 1.0          # eq 12
+  lambda_corr: 1.0
+  lambda_cons: 1.0
+data:
+  demos: []
+  backbone: dinov2_vits14   # the offline default; --plugin NAME overrides
+  roi_estimator: closest_contact
+  roi_kwargs:
+    d_thres: 0.03           # metres (eq 3)
+  tracker: ground_truth     # or icp for real recordings without poses
+  num_points: 512
+  batch_size: 8
+  steps: 1000               # paper
+  rotation: arbitrary
+trainer:
+  accelerator: auto
+  devices: 1

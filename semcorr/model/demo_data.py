@@ -1,0 +1,86 @@
+"""Training pairs straight from recorded demonstrations: the data module ``semcorr fit`` uses.
+
+Each demonstration directory (``docs/data-format.md``) is turned into one training pair by the
+perception pipeline — back-projection, the tracker's trajectory, the RoI estimator (eq 1–3) and the
+backbone's features on the RoI points — with feature maps cached on disk, so repeated runs never
+recompute them. Pairs from ``.npz`` files and synthetic pairs can be mixed in (see the parent class).
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.model.data import CrossPoseDataModule, TrainingPair
+
+log = logging.getLogger(__name__)
+
+
+def pair_from_roi(roi: Any, meta: dict[str, Any]) -> TrainingPair:
+    """A :class:`TrainingPair` from a :class:`~semcorr.types.RegionOfInteraction`."""
+    return TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start, meta=meta)
+
+
+class DemoDataModule(CrossPoseDataModule):
+    """:class:`CrossPoseDataModule` that also reads demonstration directories.
+
+    ``demos``: demonstration directories. ``backbone`` (registry name; ``--plugin`` on the command line)
+    and ``backbone_kwargs`` give the per-point features; ``geometry_only=True`` drops them (C = 0, the
+    no-semantic ablation). ``roi_estimator``/``roi_kwargs`` (e.g. ``{d_thres: 0.03}`` metres) and
+    ``tracker`` pick the region-of-interaction estimator and the pose tracker. ``feature_cache_dir``:
+    where feature maps are cached (default ``~/.cache/semcorr/features``).
+    """
+
+    def __init__(
+        self,
+        demos: list[str] = [],  # noqa: B006 - jsonargparse needs a plain default
+        backbone: str = DEFAULT_BACKBONE,
+        backbone_kwargs: dict[str, Any] | None = None,
+        geometry_only: bool = False,
+        roi_estimator: str = DEFAULT_ROI_ESTIMATOR,
+        roi_kwargs: dict[str, Any] | None = None,
+        tracker: str = DEFAULT_TRACKER,
+        feature_cache_dir: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(**kwargs)
+        self.demo_paths = list(demos)
+        self.backbone_name, self.backbone_kwargs = backbone, dict(backbone_kwargs or {})
+        self.geometry_only = geometry_only
+        self.roi_name, self.roi_kwargs = roi_estimator, dict(roi_kwargs or {})
+        self.tracker_name = tracker
+        self.feature_cache_dir = feature_cache_dir
+        self._demo_pairs: list[TrainingPair] | None = None
+
+    def demo_pairs(self) -> list[TrainingPair]:
+        """The demonstrations' training pairs (processed once)."""
+        if self._demo_pairs is None:
+            from semcorr.perception.io import load_demonstration
+            from semcorr.perception.pipeline import process_demonstration
+            from semcorr.registry import create_backbone, create_roi_estimator, create_tracker
+
+            pairs: list[TrainingPair] = []
+            if self.demo_paths:
+                backbone = None if self.geometry_only else create_backbone(self.backbone_name, **self.backbone_kwargs)
+                roi_estimator = create_roi_estimator(self.roi_name, **self.roi_kwargs)
+                tracker = create_tracker(self.tracker_name)
+                for path in self.demo_paths:
+                    demo = load_demonstration(path)
+                    roi = process_demonstration(demo, backbone, roi_estimator, tracker, self.feature_cache_dir)
+                    meta = {"source": str(path), "backbone": None if backbone is None else self.backbone_name,
+                            "roi_estimator": self.roi_name, "d_thres": roi.d_thres}
+                    pairs.append(pair_from_roi(roi, meta))
+                    log.info("demo %s: RoI of %d + %d points", path, len(roi.a), len(roi.b))
+            self._demo_pairs = pairs
+        return self._demo_pairs
+
+    def all_pairs(self) -> list[TrainingPair]:
+        if self._pairs is None:
+            extra = self._extra
+            self._extra = [*self.demo_pairs(), *extra]
+            try:
+                return super().all_pairs()
+            finally:
+                self._extra = extra
+        return self._pairs

@@ -1,0 +1,120 @@
+"""Demonstration → region of interaction with per-point features; novel scene → object cloud.
+
+Components come in as instances (build them with ``semcorr.registry.create_*``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semcorr.contracts import Backbone, RoIEstimator, Tracker
+from semcorr.perception.backproject import MAX_DEPTH, MIN_DEPTH, object_cloud
+from semcorr.perception.features import FeatureCache, FeatureSettings, attach_features, extract_features
+from semcorr.types import Demonstration, Intrinsics, ObjectCloud, RegionOfInteraction, RGBDFrame, Scene
+
+
+@dataclass(frozen=True)
+class CloudOptions:
+    """Back-projection and filtering settings: depth range (metres) and statistical outlier removal."""
+
+    min_depth: float = MIN_DEPTH
+    max_depth: float = MAX_DEPTH
+    remove_outliers: bool = True
+    nb_neighbors: int = 20
+    std_ratio: float = 2.0
+    #: fewer points than this after filtering is an error
+    min_points: int = 32
+
+
+def _cache(arg) -> FeatureCache | None:
+    if arg is False:
+        return None
+    if isinstance(arg, FeatureCache):
+        return arg
+    return FeatureCache(arg)  # None → default folder
+
+
+def _cloud(frame: RGBDFrame, intr: Intrinsics, mask: np.ndarray | None, what: str, opts: CloudOptions) -> ObjectCloud:
+    if mask is None:
+        raise ValueError(f"{what}: no mask given; a mask (H, W) bool of the object is needed")
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != frame.depth.shape:
+        raise ValueError(f"{what}: mask shape {mask.shape} does not match the depth image {frame.depth.shape}")
+    n_mask = int(mask.sum())
+    cloud = object_cloud(frame.depth, intr, mask, opts.min_depth, opts.max_depth, opts.remove_outliers,
+                         opts.nb_neighbors, opts.std_ratio)
+    if len(cloud) == 0:
+        raise ValueError(f"{what}: the mask ({n_mask} pixels) overlaps no valid depth in "
+                         f"[{opts.min_depth}, {opts.max_depth}] m; check the mask, the depth scale or the range")
+    if len(cloud) < opts.min_points:
+        raise ValueError(f"{what}: only {len(cloud)} points after back-projection and outlier removal "
+                         f"(mask has {n_mask} pixels, min_points={opts.min_points}); use a larger mask or "
+                         "higher-resolution depth, or lower CloudOptions.min_points")
+    return cloud
+
+
+def _features(frame: RGBDFrame, clouds: list[ObjectCloud], masks: list[np.ndarray], backbone: Backbone | None,
+              settings: FeatureSettings | None, cache: FeatureCache | None) -> list[ObjectCloud]:
+    if backbone is None:
+        return clouds
+    fmap = extract_features(frame.color, backbone, masks, settings, cache)
+    return [attach_features(c, fmap) for c in clouds]
+
+
+def demo_clouds(
+    demo: Demonstration,
+    backbone: Backbone | None = None,
+    feature_settings: FeatureSettings | None = None,
+    feature_cache_dir=None,
+    cloud_options: CloudOptions | None = None,
+) -> tuple[ObjectCloud, ObjectCloud]:
+    """First-frame clouds of manipulator and manipulandum with features (C = 0 when ``backbone`` is None)."""
+    opts = cloud_options or CloudOptions()
+    frame = demo.frames[0]
+    a = _cloud(frame, demo.intrinsics, demo.mask_a, f"demo {demo.name!r} manipulator (mask_a)", opts)
+    b = _cloud(frame, demo.intrinsics, demo.mask_b, f"demo {demo.name!r} manipulandum (mask_b)", opts)
+    cache = _cache(feature_cache_dir) if backbone is not None else None
+    a, b = _features(frame, [a, b], [demo.mask_a, demo.mask_b], backbone, feature_settings, cache)
+    return a, b
+
+
+def process_demonstration(
+    demo: Demonstration,
+    backbone: Backbone | None,
+    roi_estimator: RoIEstimator,
+    tracker: Tracker,
+    feature_cache_dir=None,
+    feature_settings: FeatureSettings | None = None,
+    cloud_options: CloudOptions | None = None,
+) -> RegionOfInteraction:
+    """Demonstration → :class:`RegionOfInteraction` (RoI clouds with features, first-frame pose).
+
+    ``feature_cache_dir``: folder for cached feature maps (None = ``cache_root()/"features"``, False = no
+    cache, or a :class:`FeatureCache`). The tracker's trajectory is checked to be (T, 4, 4) with T = frames.
+    """
+    a, b = demo_clouds(demo, backbone, feature_settings, feature_cache_dir, cloud_options)
+    traj = np.asarray(tracker.track(demo), dtype=np.float64)
+    if traj.shape != (len(demo.frames), 4, 4):
+        raise ValueError(f"tracker {getattr(tracker, 'plugin_name', type(tracker).__name__)} returned shape "
+                         f"{traj.shape}; expected ({len(demo.frames)}, 4, 4), one transform per frame")
+    return roi_estimator.estimate(a, b, traj, demo.frames[0].depth.shape)
+
+
+def cloud_from_scene(
+    scene: Scene,
+    mask: np.ndarray | None,
+    backbone: Backbone | None,
+    feature_settings: FeatureSettings | None = None,
+    feature_cache_dir=None,
+    cloud_options: CloudOptions | None = None,
+    crop_masks: list[np.ndarray] | None = None,
+) -> ObjectCloud:
+    """Masked cloud of one object of a novel scene with features sampled as for demonstrations.
+    ``crop_masks`` (default ``[mask]``) set the feature crop; pass both objects' masks to crop as for demos."""
+    opts = cloud_options or CloudOptions()
+    cloud = _cloud(scene.frame, scene.intrinsics, mask, f"scene {scene.name!r}", opts)
+    cache = _cache(feature_cache_dir) if backbone is not None else None
+    (cloud,) = _features(scene.frame, [cloud], crop_masks or [np.asarray(mask, bool)], backbone,
+                         feature_settings, cache)
+    return cloud
