@@ -34,6 +34,7 @@ commands:
   validate   evaluate a model on the validation transforms (LightningCLI)
   test       evaluate a model on the test transforms (LightningCLI)
              (these three also take --run_dir DIR: where the run's config, checkpoints and logs go)
+  predict    predict interaction poses on novel scenes (`semcorr predict --help`)
   plugins    list and check the installed plugins (`semcorr plugins --help`)
   bench      run a benchmark (`semcorr bench --help`)
   demo       the one-shot Mug-Pour demo on the offline default backbone (`semcorr demo --help`)
@@ -56,11 +57,11 @@ def main(args: list[str] | None = None) -> int:
     command, rest = argv[0], argv[1:]
     if command in LIGHTNING_SUBCOMMANDS:
         return run_lightning(command, rest)
-    handler = {"plugins": plugins_main, "bench": bench_main, "demo": demo_main}.get(command)
+    handler = {"plugins": plugins_main, "bench": bench_main, "demo": demo_main, "predict": predict_main}.get(command)
     if handler is None:
         import difflib
 
-        known = [*LIGHTNING_SUBCOMMANDS, "plugins", "bench", "demo"]
+        known = [*LIGHTNING_SUBCOMMANDS, "predict", "plugins", "bench", "demo"]
         close = difflib.get_close_matches(command, known, n=1)
         hint = f" Did you mean `semcorr {close[0]}`?" if close else ""
         print(f"semcorr: unknown command {command!r}.{hint} Commands: {', '.join(known)}.", file=sys.stderr)
@@ -169,6 +170,12 @@ def bench_main(args: list[str]) -> int:
         return 2
     module, _, func = BENCHMARKS[name][0].partition(":")
     return int(getattr(importlib.import_module(module), func)(rest) or 0)
+
+
+def predict_main(args: list[str]) -> int:
+    from semcorr.predict import main as predict_entry
+
+    return predict_entry(args)
 
 
 def demo_main(args: list[str]) -> int:

@@ -39,4 +39,6 @@ class SemcorrLightningCLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser: Any) -> None:
         parser.link_arguments("data.steps", "trainer.max_steps")
+        parser.link_arguments("data.backbone", "model.backbone")
+        parser.link_arguments("data.backbone_kwargs", "model.backbone_kwargs")
         parser.link_arguments("data.feature_dim", "model.feature_dim", apply_on="instantiate")

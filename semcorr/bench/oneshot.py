@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,10 @@ class OneShotConfig:
     novel_roi: str = "matcher"  # "matcher" or "oracle"
     steps: int = 1000
     batch_size: int = 8
-    num_points: int = 512
+    #: the CPU profile: a 128-wide model on 256 points per object trains 1000 steps in ~4 min on 2 cores;
+    #: ``--paper-size`` (512 wide, 512 points, ~6.4 s/step on that CPU) is for GPUs
+    num_points: int = 256
+    model_kwargs: dict = field(default_factory=lambda: {"emb_dim": 128, "ff_dim": 256})
     lr: float = 1e-4
     seed: int = 0
     setting: str = "upright"
@@ -94,7 +97,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed)
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    module = CrossPoseModule(model=cfg.model, feature_dim=data.feature_dim, lr=cfg.lr)
+    module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
+                             backbone=cfg.backbone)
     logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
     trainer = L.Trainer(
         max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
@@ -208,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
     parser.add_argument("--d-thres", type=float, default=defaults.d_thres, help="contact threshold, metres")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--paper-size", action="store_true",
+                        help="the paper's model size (512 wide) on 512 points: for GPUs (~1.8 h of training on 2 CPU cores)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
                         help="collision-free refinement of the predicted pose (default on)")
     ns = parser.parse_args(argv)
@@ -215,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
     cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
                         steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine)
+    if ns.paper_size:
+        cfg.model_kwargs, cfg.num_points = {}, 512
     run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")
     summary = run(cfg, run_dir)
     print(summary["result"])

@@ -1,0 +1,1 @@
+"""Benchmarks (``semcorr bench ...``)."""

@@ -1,0 +1,140 @@
+"""Batched rigid-body geometry in torch.
+
+Shapes carry a leading batch dimension ``B``; points are ``(B, N, 3)`` in metres in whatever frame the caller
+uses (the camera frame throughout semcorr); transforms are ``(B, 4, 4)`` homogeneous matrices named
+``T_x_from_y`` (see :mod:`semcorr.types`). Everything is differentiable and device/dtype-agnostic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import roma
+import torch
+
+EPS = 1e-8
+
+
+def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) homogeneous transforms from rotations ``R`` (B, 3, 3) and translations ``t`` (B, 3)."""
+    T = torch.zeros(*R.shape[:-2], 4, 4, dtype=R.dtype, device=R.device)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Apply ``T`` (B, 4, 4) to ``points`` (B, N, 3) → (B, N, 3): ``R p + t``."""
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
+
+
+def invert_transform(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid ``T`` (B, 4, 4): ``[R^T, -R^T t]`` (exact for rigid transforms, no matrix inverse)."""
+    R_inv = T[..., :3, :3].transpose(-1, -2)
+    t_inv = -(R_inv @ T[..., :3, 3].unsqueeze(-1)).squeeze(-1)
+    return make_transform(R_inv, t_inv)
+
+
+def translation_transform(t: torch.Tensor) -> torch.Tensor:
+    """(B, 4, 4) pure translations by ``t`` (B, 3)."""
+    eye = torch.eye(3, dtype=t.dtype, device=t.device).expand(*t.shape[:-1], 3, 3)
+    return make_transform(eye, t)
+
+
+def weighted_procrustes(
+    src: torch.Tensor,
+    tgt: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    eps: float = EPS,
+    gradient_eps: float = 1e-5,
+) -> torch.Tensor:
+    """Best rigid transform ``T`` (B, 4, 4) minimising ``Σ_i w_i |R src_i + t - tgt_i|²`` (weighted Kabsch).
+
+    ``src``, ``tgt``: (B, N, 3) corresponding points (metres, one frame). ``weights``: (B, N) ≥ 0 or None
+    (uniform); they are normalised per batch item, with ``eps`` guarding an all-zero row (→ uniform-ish).
+    The rotation is proper (det = +1; reflections are fixed by flipping the smallest singular direction),
+    computed with :func:`roma.special_procrustes`, whose backward pass is regularised by ``gradient_eps``
+    so gradients stay finite for planar, collinear or otherwise degenerate clouds. Computed in float32
+    (float64 for float64 input) outside autocast.
+    """
+    if src.shape != tgt.shape or src.shape[-1] != 3:
+        raise ValueError(f"weighted_procrustes: src {tuple(src.shape)} and tgt {tuple(tgt.shape)} must both be (B, N, 3)")
+    if weights is not None and weights.shape != src.shape[:-1]:
+        raise ValueError(f"weighted_procrustes: weights {tuple(weights.shape)} must be (B, N) = {tuple(src.shape[:-1])}")
+    # SVD needs float32/64: leave autocast (bf16/fp16 mixed precision) for this small computation
+    dtype = torch.float64 if src.dtype == torch.float64 else torch.float32
+    with torch.autocast(device_type=src.device.type, enabled=False):
+        return _weighted_procrustes(src.to(dtype), tgt.to(dtype), None if weights is None else weights.to(dtype), eps, gradient_eps)
+
+
+def _weighted_procrustes(src, tgt, weights, eps, gradient_eps):
+    if weights is None:
+        weights = torch.ones(src.shape[:-1], dtype=src.dtype, device=src.device)
+    w = weights.clamp_min(0.0) + eps
+    w = (w / w.sum(dim=-1, keepdim=True)).unsqueeze(-1)  # (B, N, 1)
+    src_mean = (w * src).sum(dim=-2)  # (B, 3)
+    tgt_mean = (w * tgt).sum(dim=-2)
+    src_c = src - src_mean.unsqueeze(-2)
+    tgt_c = tgt - tgt_mean.unsqueeze(-2)
+    # M = Σ w (tgt_c)(src_c)^T; the rotation closest to M is the optimal R (Umeyama)
+    M = (w * tgt_c).transpose(-1, -2) @ src_c
+    R = roma.special_procrustes(M, gradient_eps=gradient_eps)
+    t = tgt_mean - (R @ src_mean.unsqueeze(-1)).squeeze(-1)
+    return make_transform(R, t)
+
+
+def random_rotation(batch: int, generator: torch.Generator | None = None, dtype=torch.float32, device=None) -> torch.Tensor:
+    """(B, 3, 3) rotations uniformly distributed on SO(3)."""
+    return roma.random_rotmat(batch, dtype=dtype, device=device, generator=generator)
+
+
+def random_yaw(
+    batch: int,
+    axis: torch.Tensor | tuple[float, float, float] = (0.0, -1.0, 0.0),
+    generator: torch.Generator | None = None,
+    dtype=torch.float32,
+    device=None,
+) -> torch.Tensor:
+    """(B, 3, 3) rotations about ``axis`` (the world "up" in the points' frame; default camera -y) by a
+    uniform angle in [-π, π)."""
+    axis_t = torch.as_tensor(axis, dtype=dtype, device=device)
+    axis_t = axis_t / axis_t.norm().clamp_min(EPS)
+    angle = (torch.rand(batch, generator=generator, dtype=dtype, device=device) * 2 - 1) * math.pi
+    return roma.rotvec_to_rotmat(angle.unsqueeze(-1) * axis_t)
+
+
+def random_se3(
+    batch: int,
+    translation_std: float = 0.1,
+    generator: torch.Generator | None = None,
+    dtype=torch.float32,
+    device=None,
+) -> torch.Tensor:
+    """(B, 4, 4) random rigid transforms: uniform rotation, Gaussian translation (std in metres)."""
+    R = random_rotation(batch, generator=generator, dtype=dtype, device=device)
+    t = torch.randn(batch, 3, generator=generator, dtype=dtype, device=device) * translation_std
+    return make_transform(R, t)
+
+
+def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle between rotations (B, 3, 3) (or the rotation blocks of (B, 4, 4)) → (B,) degrees."""
+    R_pred, R_gt = R_pred[..., :3, :3], R_gt[..., :3, :3]
+    return torch.rad2deg(roma.rotmat_geodesic_distance(R_pred, R_gt))
+
+
+def translation_error(T_pred: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
+    """Distance between the translations of (B, 4, 4) transforms → (B,), metres."""
+    return (T_pred[..., :3, 3] - T_gt[..., :3, 3]).norm(dim=-1)
+
+
+def is_rigid(T: torch.Tensor, atol: float = 1e-4) -> torch.Tensor:
+    """(B,) bool: ``T`` (B, 4, 4) has an orthonormal rotation block with det +1 and last row [0, 0, 0, 1]."""
+    R = T[..., :3, :3]
+    eye = torch.eye(3, dtype=T.dtype, device=T.device)
+    ortho = ((R.transpose(-1, -2) @ R - eye).abs() <= atol).flatten(-2).all(-1)
+    proper = (torch.linalg.det(R) - 1).abs() <= atol
+    last = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
+    bottom = ((T[..., 3, :] - last).abs() <= atol).all(-1)
+    return ortho & proper & bottom

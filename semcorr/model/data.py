@@ -1,0 +1,298 @@
+"""Training pairs for the cross-pose model: storage (.npz), augmented datasets and the Lightning
+data module.
+
+A :class:`TrainingPair` is one demonstrated interaction: the manipulator A and manipulandum B point clouds
+(metres, one common frame, usually the demo camera) with per-point features, and ``T_goal_from_start``
+moving A from its given pose to its interaction pose in that frame.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import lightning as L
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+from torch.utils.data import DataLoader, Dataset
+
+from semcorr.paths import atomic_write_bytes
+
+_ARRAYS = ("points_a", "feats_a", "points_b", "feats_b", "T_goal_from_start")
+
+
+@dataclass
+class TrainingPair:
+    """``points_a`` (N, 3) / ``points_b`` (M, 3) float32 metres; ``feats_a`` (N, C) / ``feats_b`` (M, C)
+    float32 (C may be 0); ``T_goal_from_start`` (4, 4) float64 rigid; ``meta``: JSON-serialisable dict
+    (backbone name/config, source, ...)."""
+
+    points_a: np.ndarray
+    feats_a: np.ndarray
+    points_b: np.ndarray
+    feats_b: np.ndarray
+    T_goal_from_start: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.feats_a.shape[1])
+
+
+def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingPair:
+    """Check shapes, finiteness and rigidity; return the pair with canonical dtypes or raise ValueError
+    naming ``where`` and the field."""
+    arrays = {}
+    for name in _ARRAYS:
+        arr = np.asarray(getattr(pair, name))
+        if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
+            raise ValueError(f"{where}: field {name!r} must be a numeric array, got dtype {arr.dtype}")
+        arrays[name] = arr
+    for obj in ("a", "b"):
+        pts, feats = arrays[f"points_{obj}"], arrays[f"feats_{obj}"]
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+            raise ValueError(f"{where}: field 'points_{obj}' must be (N, 3) with N > 0, got shape {pts.shape}")
+        if feats.ndim != 2 or feats.shape[0] != pts.shape[0]:
+            raise ValueError(
+                f"{where}: field 'feats_{obj}' must be (N, C) with one row per point of 'points_{obj}' "
+                f"(N = {pts.shape[0]}), got shape {feats.shape}"
+            )
+        if not (np.isfinite(pts).all() and np.isfinite(feats).all()):
+            raise ValueError(f"{where}: 'points_{obj}' / 'feats_{obj}' contain NaN or inf; filter invalid points first")
+    if arrays["feats_a"].shape[1] != arrays["feats_b"].shape[1]:
+        raise ValueError(
+            f"{where}: 'feats_a' has C = {arrays['feats_a'].shape[1]} but 'feats_b' has C = "
+            f"{arrays['feats_b'].shape[1]}; both objects need features from the same backbone"
+        )
+    T = arrays["T_goal_from_start"].astype(np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"{where}: field 'T_goal_from_start' must be a finite (4, 4) matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if (
+        np.abs(R.T @ R - np.eye(3)).max() > 1e-4
+        or abs(np.linalg.det(R) - 1) > 1e-4
+        or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6
+    ):
+        raise ValueError(
+            f"{where}: field 'T_goal_from_start' is not a rigid transform (rotation block must be orthonormal "
+            "with det +1, last row [0, 0, 0, 1]); re-orthonormalise it (e.g. scipy Rotation.from_matrix)"
+        )
+    return TrainingPair(
+        points_a=arrays["points_a"].astype(np.float32),
+        feats_a=arrays["feats_a"].astype(np.float32),
+        points_b=arrays["points_b"].astype(np.float32),
+        feats_b=arrays["feats_b"].astype(np.float32),
+        T_goal_from_start=T,
+        meta=dict(pair.meta),
+    )
+
+
+def save_pair(path: str | Path, pair: TrainingPair) -> Path:
+    """Write ``pair`` to ``path`` (.npz, atomic); ``meta`` is stored as JSON."""
+    pair = validate_pair(pair, f"save_pair({path})")
+    buf = io.BytesIO()
+    np.savez(buf, **{name: getattr(pair, name) for name in _ARRAYS}, meta=np.array(json.dumps(pair.meta)))
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_pair(path: str | Path) -> TrainingPair:
+    """Read a pair written by :func:`save_pair`; ValueError naming the file and field when it is broken."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"training pair file {path} does not exist; check the `pairs` paths")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable .npz training pair ({type(exc).__name__}: {exc})") from exc
+    with data:
+        missing = [name for name in (*_ARRAYS, "meta") if name not in data.files]
+        if missing:
+            raise ValueError(f"{path}: missing field(s) {missing}; write pairs with semcorr.model.data.save_pair")
+        try:
+            meta = json.loads(str(data["meta"]))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
+        pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta)
+    return validate_pair(pair, str(path))
+
+
+def _rotation(rng: np.random.Generator, mode: str, up_axis: np.ndarray) -> np.ndarray:
+    if mode == "arbitrary":
+        return Rotation.random(random_state=rng).as_matrix()
+    return Rotation.from_rotvec(rng.uniform(-np.pi, np.pi) * up_axis).as_matrix()
+
+
+def _about(R: np.ndarray, centre: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """4×4 transform rotating by R about ``centre`` then translating by ``shift``."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = centre + shift - R @ centre
+    return T
+
+
+def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+class CrossPoseDataset(Dataset):
+    """``length`` augmented samples drawn from ``pairs``; sample ``i`` is a deterministic function of
+    ``(seed, i)``.
+
+    Sample ``i`` uses pair ``i % len(pairs)``: a random subset of ``num_points`` points per object (with replacement when an object has
+    fewer); A moved by a random rigid transform (rotation about its centroid: ``"arbitrary"`` or yaw about
+    ``up_axis`` for ``"upright"``; translation N(0, ``translation_std``) m per axis); the whole scene shifted
+    by N(0, ``translation_std``) (and rotated like A if ``rotate_scene``); the ground truth recomputed.
+    Returns a dict of float32 tensors ``points_a`` (N, 3), ``feats_a`` (N, C), ``points_b``, ``feats_b``,
+    ``T_goal_from_start`` (4, 4), and int64 ``index_a``/``index_b``: which rows of the pair were drawn.
+    """
+
+    def __init__(
+        self,
+        pairs: list[TrainingPair],
+        length: int,
+        num_points: int,
+        rotation: str,
+        seed: int,
+        up_axis: np.ndarray,
+        translation_std: float = 0.1,
+        rotate_scene: bool = False,
+    ) -> None:
+        if not pairs:
+            raise ValueError("CrossPoseDataset: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
+        self.pairs, self.length, self.num_points = pairs, length, num_points
+        self.rotation, self.seed, self.up_axis = rotation, seed, up_axis
+        self.translation_std, self.rotate_scene = translation_std, rotate_scene
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, index])
+        pair = self.pairs[index % len(self.pairs)]
+        idx_a = rng.choice(len(pair.points_a), self.num_points, replace=len(pair.points_a) < self.num_points)
+        idx_b = rng.choice(len(pair.points_b), self.num_points, replace=len(pair.points_b) < self.num_points)
+        pa = pair.points_a[idx_a].astype(np.float64)
+        pb = pair.points_b[idx_b].astype(np.float64)
+        G_a = _about(_rotation(rng, self.rotation, self.up_axis), pa.mean(0), rng.normal(0, self.translation_std, 3))
+        T = pair.T_goal_from_start @ np.linalg.inv(G_a)
+        pa = _apply(G_a, pa)
+        R_s = _rotation(rng, self.rotation, self.up_axis) if self.rotate_scene else np.eye(3)
+        G_s = _about(R_s, pb.mean(0), rng.normal(0, self.translation_std, 3))
+        pa, pb = _apply(G_s, pa), _apply(G_s, pb)
+        T = G_s @ T @ np.linalg.inv(G_s)
+        return {
+            "points_a": torch.from_numpy(pa.astype(np.float32)),
+            "feats_a": torch.from_numpy(pair.feats_a[idx_a]),
+            "points_b": torch.from_numpy(pb.astype(np.float32)),
+            "feats_b": torch.from_numpy(pair.feats_b[idx_b]),
+            "T_goal_from_start": torch.from_numpy(T.astype(np.float32)),
+            "index_a": torch.from_numpy(idx_a),
+            "index_b": torch.from_numpy(idx_b),
+        }
+
+
+class CrossPoseDataModule(L.LightningDataModule):
+    """Training pairs → augmented batches (see :class:`CrossPoseDataset`).
+
+    ``pairs``: .npz files written by :func:`save_pair`; ``synthetic_pairs``: how many synthetic pairs
+    (:func:`semcorr.model.synthetic.make_synthetic_pair`, width ``synthetic_feature_dim``) to add;
+    in-memory pairs can be added with :meth:`add_pairs` before ``setup``. An epoch is ``steps`` batches of
+    ``batch_size`` freshly augmented samples; validation uses ``val_transforms`` fixed random transforms
+    per pair (seeded, disjoint from the training draws). ``up_axis``: world up in the points' frame for
+    ``rotation="upright"`` (camera frame: -y for a level camera).
+    """
+
+    def __init__(
+        self,
+        pairs: list[str] = [],  # noqa: B006 - jsonargparse needs a plain default
+        synthetic_pairs: int = 0,
+        synthetic_feature_dim: int = 16,
+        num_points: int = 512,
+        batch_size: int = 8,
+        steps: int = 1000,
+        val_transforms: int = 16,
+        rotation: Literal["arbitrary", "upright"] = "arbitrary",
+        seed: int = 0,
+        up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006
+        translation_std: float = 0.1,
+        rotate_scene: bool = False,
+        num_workers: int = 0,
+    ) -> None:
+        super().__init__()
+        if rotation not in ("arbitrary", "upright"):
+            raise ValueError(f"CrossPoseDataModule: rotation must be 'arbitrary' or 'upright', got {rotation!r}")
+        for name, value in (("num_points", num_points), ("batch_size", batch_size), ("steps", steps)):
+            if value <= 0:
+                raise ValueError(f"CrossPoseDataModule: {name} must be > 0, got {value}")
+        axis = np.asarray(up_axis, dtype=np.float64)
+        if axis.shape != (3,) or np.linalg.norm(axis) < 1e-9:
+            raise ValueError(f"CrossPoseDataModule: up_axis must be a non-zero 3-vector, got {up_axis!r}")
+        self.save_hyperparameters()
+        self.pair_paths = list(pairs)
+        self.synthetic_pairs, self.synthetic_feature_dim = synthetic_pairs, synthetic_feature_dim
+        self.num_points, self.batch_size, self.steps = num_points, batch_size, steps
+        self.val_transforms, self.rotation, self.seed = val_transforms, rotation, seed
+        self.up_axis = axis / np.linalg.norm(axis)
+        self.translation_std, self.rotate_scene, self.num_workers = translation_std, rotate_scene, num_workers
+        self._extra: list[TrainingPair] = []
+        self._pairs: list[TrainingPair] | None = None
+        self.train_set: CrossPoseDataset | None = None
+        self.val_set: CrossPoseDataset | None = None
+
+    def add_pairs(self, pairs: list[TrainingPair]) -> None:
+        """Add in-memory pairs (call before ``setup``)."""
+        self._extra.extend(validate_pair(p, f"add_pairs()[{i}]") for i, p in enumerate(pairs))
+        self._pairs = None
+
+    def all_pairs(self) -> list[TrainingPair]:
+        """Every pair: files, then synthetic, then added (loaded once)."""
+        if self._pairs is None:
+            from semcorr.model.synthetic import make_synthetic_pair
+
+            pairs = [load_pair(p) for p in self.pair_paths]
+            pairs += [
+                make_synthetic_pair(self.seed + i, self.synthetic_feature_dim, max(self.num_points, 256))
+                for i in range(self.synthetic_pairs)
+            ]
+            pairs += self._extra
+            self._pairs = pairs
+        return self._pairs
+
+    @property
+    def feature_dim(self) -> int:
+        """Feature width C shared by all pairs (ValueError when pairs disagree or there are none)."""
+        pairs = self.all_pairs()
+        if not pairs:
+            raise ValueError("CrossPoseDataModule: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
+        dims = {p.feature_dim for p in pairs}
+        if len(dims) > 1:
+            sources = {p.feature_dim: p.meta.get("source", "?") for p in pairs}
+            raise ValueError(
+                f"CrossPoseDataModule: pairs have different feature widths {sorted(dims)} (e.g. {sources}); "
+                "extract all pairs with the same backbone"
+            )
+        return dims.pop()
+
+    def setup(self, stage: str | None = None) -> None:
+        pairs = self.all_pairs()
+        _ = self.feature_dim
+        common = dict(num_points=self.num_points, rotation=self.rotation, up_axis=self.up_axis,
+                      translation_std=self.translation_std, rotate_scene=self.rotate_scene)
+        self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common)
+        # validation draws use a different seed stream than training: held-out transforms
+        self.val_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 10_000_019, **common)
+
+    def train_dataloader(self) -> DataLoader:
+        if self.train_set is None:
+            self.setup("fit")
+        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers,
+                          persistent_workers=self.num_workers > 0)
+
+    def val_dataloader(self) -> DataLoader:
+        if self.val_set is None:
+            self.setup("validate")
+        return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers)

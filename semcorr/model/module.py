@@ -1,0 +1,140 @@
+"""Lightning module training any ``semcorr.models`` plugin with the paper's losses (eq 9–12)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+
+from semcorr.geometry import rotation_error_deg, transform_points
+from semcorr.model.losses import cross_pose_losses
+from semcorr.registry import create_model
+
+
+class CrossPoseModule(L.LightningModule):
+    """Trains the cross-pose model ``model`` (registry name) built with ``feature_dim`` and
+    ``model_kwargs``; Adam with learning rate ``lr``; losses weighted by the λ's (eq 12).
+
+    Normalisation (training, validation and :meth:`predict_transform` alike): both clouds are shifted by
+    B's centroid and divided by ``length_scale`` metres, so the network sees object-sized coordinates of
+    order 1 (the models are translation-equivariant; only the scale changes what they see); predicted
+    transforms are mapped back to the input frame in metres. Losses are in units of ``length_scale``.
+    Validation logs the losses, the rotation error (deg) and the translation error (mm) of A's centroid
+    at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``).
+    Everything hangs off ``save_hyperparameters``, so ``load_from_checkpoint(path)`` rebuilds the model.
+    ``backbone``/``backbone_kwargs`` record which feature backbone made the training features (None:
+    geometry only), so prediction can compute the novel scene's features the same way.
+    """
+
+    def __init__(
+        self,
+        model: str = "semcorr",
+        model_kwargs: dict[str, Any] | None = None,
+        feature_dim: int = 0,
+        lr: float = 1e-4,
+        lambda_disp: float = 1.0,
+        lambda_corr: float = 1.0,
+        lambda_cons: float = 1.0,
+        length_scale: float = 0.1,
+        backbone: str | None = None,
+        backbone_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        if length_scale <= 0:
+            raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
+        self.save_hyperparameters()
+        self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
+        self.feature_dim = feature_dim
+        self._val_errors: list[torch.Tensor] = []
+
+    # ------------------------------------------------------------------ normalisation
+    def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, N, 3), (B, M, 3) metres → normalised clouds and the centre c (B, 1, 3) that was removed."""
+        centre = points_b.mean(dim=1, keepdim=True)
+        s = self.hparams.length_scale
+        return (points_a - centre) / s, (points_b - centre) / s, centre
+
+    def _to_normalised_T(self, T: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+        """(B, 4, 4) metric transform → the same motion in normalised coordinates."""
+        c = centre.squeeze(1)
+        R = T[:, :3, :3]
+        out = T.clone()
+        out[:, :3, 3] = (T[:, :3, 3] + (R @ c.unsqueeze(-1)).squeeze(-1) - c) / self.hparams.length_scale
+        return out
+
+    def _to_metric_T(self, T_n: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`_to_normalised_T`: ``t = s t_n + c - R c``."""
+        c = centre.squeeze(1).to(T_n.dtype)
+        R = T_n[:, :3, :3]
+        out = T_n.clone()
+        out[:, :3, 3] = self.hparams.length_scale * T_n[:, :3, 3] + c - (R @ c.unsqueeze(-1)).squeeze(-1)
+        return out
+
+    # ------------------------------------------------------------------ steps
+    def _step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        pa, pb, centre = self._normalise(batch["points_a"], batch["points_b"])
+        T_gt = batch["T_goal_from_start"].float()
+        out = self.model(pa, batch["feats_a"], pb, batch["feats_b"])
+        losses = cross_pose_losses(
+            out, pa, pb, self._to_normalised_T(T_gt, centre),
+            self.hparams.lambda_disp, self.hparams.lambda_corr, self.hparams.lambda_cons,
+        )
+        return losses, self._to_metric_T(out.T_pred.float(), centre), T_gt
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        losses, _, _ = self._step(batch)
+        bs = batch["points_a"].shape[0]
+        self.log_dict({f"train/{k}": v for k, v in losses.items()}, prog_bar=False, batch_size=bs)
+        return losses["loss"]
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        losses, T_pred, T_gt = self._step(batch)
+        bs = batch["points_a"].shape[0]
+        rot, trans_mm = self.pose_errors(T_pred, T_gt, batch["points_a"])
+        self._val_errors.append(torch.stack([rot, trans_mm], dim=1).detach())
+        self.log_dict({f"val/{k}": v for k, v in losses.items()}, batch_size=bs)
+        self.log_dict({"val/rot_err_deg": rot.mean(), "val/trans_err_mm": trans_mm.mean()}, batch_size=bs)
+
+    @staticmethod
+    def pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor, points_a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) rotation error in degrees and (B,) translation error in mm, the latter measured where it
+        matters and independently of the frame's origin: the distance between A's centroid moved by
+        ``T_pred`` and by ``T_gt`` (inputs (B, 4, 4), (B, 4, 4), (B, N, 3) metres)."""
+        centroid = points_a.mean(dim=1, keepdim=True).to(T_pred.dtype)
+        moved = transform_points(T_pred, centroid) - transform_points(T_gt.to(T_pred.dtype), centroid)
+        return rotation_error_deg(T_pred, T_gt.to(T_pred.dtype)), moved.norm(dim=-1).squeeze(1) * 1000.0
+
+    def on_validation_epoch_end(self) -> None:
+        if self._val_errors:
+            errors = torch.cat(self._val_errors).float()
+            self.log_dict({"val/rot_err_deg_median": errors[:, 0].median(), "val/trans_err_mm_median": errors[:, 1].median()})
+        self._val_errors.clear()
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.model.parameters(), lr=self.hparams.lr)
+
+    # ------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def predict_transform(self, points_a, feats_a, points_b, feats_b):
+        """``T_goal_from_start`` for A relative to B: inputs (N, 3)/(N, C)/(M, 3)/(M, C) or batched
+        (B, N, 3)/…, metres, numpy or torch → (4, 4) or (B, 4, 4) float64 (numpy if ``points_a`` was
+        numpy, else a torch tensor on the module's device). Uses eval mode, restoring the previous mode."""
+        as_numpy = isinstance(points_a, np.ndarray)
+        tensors = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x) for x in (points_a, feats_a, points_b, feats_b)]
+        single = tensors[0].dim() == 2
+        if single:
+            tensors = [t.unsqueeze(0) for t in tensors]
+        pa, fa, pb, fb = (t.to(self.device, torch.float32) for t in tensors)
+        was_training = self.training
+        self.eval()
+        try:
+            pa_n, pb_n, centre = self._normalise(pa, pb)
+            out = self.model(pa_n, fa, pb_n, fb)
+            T = self._to_metric_T(out.T_pred.double(), centre.double())
+        finally:
+            self.train(was_training)
+        if single:
+            T = T[0]
+        return T.cpu().numpy() if as_numpy else T

@@ -1,0 +1,125 @@
+"""``semcorr predict``: a trained checkpoint + its demonstration + novel scenes → predicted poses.
+
+For every scene it writes, into ``--out/<scene name>/``:
+
+* ``prediction.json`` — ``T_goal_from_observed`` (4×4, camera frame, metres: moves the manipulator from
+  where it is seen to the predicted interaction pose), the RoI sizes, the matcher's scores and the
+  refinement applied;
+* ``prediction.png`` — the novel image with the transferred RoIs outlined and the manipulator's points
+  drawn at the predicted pose;
+* with ``--ply``, ``manipulator_predicted.ply`` and ``manipulandum.ply``.
+
+Files are written to temporary names and renamed, so a failed scene leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from semcorr.defaults import DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.paths import atomic_write_bytes, atomic_write_text
+
+
+def _ply_bytes(points: np.ndarray, colour: tuple[int, int, int]) -> bytes:
+    header = (
+        "ply\nformat ascii 1.0\n"
+        f"element vertex {len(points)}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
+    rows = "".join(f"{x:.6f} {y:.6f} {z:.6f} {colour[0]} {colour[1]} {colour[2]}\n" for x, y, z in points)
+    return (header + rows).encode()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="semcorr predict", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--ckpt", required=True, help="checkpoint written by `semcorr fit` or `semcorr demo`")
+    parser.add_argument("--demo", required=True, help="the demonstration directory the model was trained on")
+    parser.add_argument("--scene", required=True, nargs="+", help="novel scene directories (docs/data-format.md)")
+    parser.add_argument("--out", default=None, help="output folder (default: next to each scene, predictions/)")
+    parser.add_argument("--part-matcher", default="affcorrs", help="part matcher plugin")
+    parser.add_argument("--roi-estimator", default=DEFAULT_ROI_ESTIMATOR)
+    parser.add_argument("--d-thres", type=float, default=0.03, help="contact threshold of the demo RoI, metres")
+    parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
+    parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                        help="collision-free refinement (default on)")
+    parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = _parser().parse_args(argv)
+    ckpt = Path(ns.ckpt)
+    if not ckpt.is_file():
+        print(f"semcorr predict: --ckpt {ckpt}: no such file", file=sys.stderr)
+        return 2
+    try:
+        return _run(ns, ckpt)
+    except (ValueError, FileNotFoundError, FileExistsError) as exc:
+        print(f"semcorr predict: {exc}", file=sys.stderr)
+        return 1
+
+
+def _run(ns: argparse.Namespace, ckpt: Path) -> int:
+    import cv2
+    from rich.progress import track
+
+    from semcorr.inference import draw_prediction, predict_scene, transfer_regions
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.perception.io import load_demonstration, load_scene
+    from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
+    from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
+
+    module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
+    hp = module.hparams
+    if module.feature_dim and not hp.get("backbone"):
+        raise ValueError(f"{ckpt}: the checkpoint has {module.feature_dim}-dimensional features but does not say "
+                         "which backbone made them (hparams.backbone); retrain with a current semcorr")
+    backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
+    demo = load_demonstration(ns.demo)
+    roi = process_demonstration(demo, backbone, create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres),
+                                create_tracker(ns.tracker))
+    matcher = create_part_matcher(ns.part_matcher)
+    scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
+    written = []
+    for path, scene in track(list(zip(ns.scene, scenes)), description="predicting", transient=True):
+        out = Path(ns.out) / Path(path).name if ns.out else Path(path) / "predictions"
+        regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
+        prediction = predict_scene(module, scene, regions, backbone)
+        full_a = cloud_from_scene(scene, scene.mask_a, None)
+        full_b = cloud_from_scene(scene, scene.mask_b, None)
+        refinement: dict[str, Any] | None = None
+        if ns.refine:
+            from semcorr.refine import refine_pose
+
+            refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
+            refinement = {"applied": bool(refined.applied), "correction_m": [float(x) for x in refined.correction],
+                          "penetration_before_m": float(refined.penetration_before),
+                          "penetration_after_m": float(refined.penetration_after)}
+            prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
+        T = prediction.T_goal_from_observed
+        picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+        record = {
+            "scene": str(path), "checkpoint": str(ckpt), "model": hp["model"], "backbone": hp.get("backbone"),
+            "T_goal_from_observed": T.tolist(),
+            "frame": "camera (OpenCV: x right, y down, z forward), metres",
+            "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
+            "regions": {"source": regions.source, "score_manipulator": regions.score_a,
+                        "score_manipulandum": regions.score_b},
+            "refinement": refinement,
+        }
+        if ns.ply:
+            moved = full_a.points @ T[:3, :3].T + T[:3, 3]
+            atomic_write_bytes(out / "manipulator_predicted.ply", _ply_bytes(moved, (255, 150, 0)))
+            atomic_write_bytes(out / "manipulandum.ply", _ply_bytes(full_b.points, (0, 220, 255)))
+        atomic_write_bytes(out / "prediction.png", png.tobytes())
+        atomic_write_text(out / "prediction.json", json.dumps(record, indent=2))
+        written.append(out)
+        print(f"{scene.name}: {out / 'prediction.json'}")
+    return 0

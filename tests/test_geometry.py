@@ -1,0 +1,160 @@
+"""semcorr.geometry against independent references (scipy, closed forms)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from semcorr import geometry as geo
+
+
+def _scipy_kabsch(src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference weighted Kabsch via scipy's align_vectors (maps src → tgt)."""
+    w = w / w.sum()
+    cs, ct = (w[:, None] * src).sum(0), (w[:, None] * tgt).sum(0)
+    rot, _ = Rotation.align_vectors(tgt - ct, src - cs, weights=w)
+    R = rot.as_matrix()
+    return R, ct - R @ cs
+
+
+def _residual(T: np.ndarray, src: np.ndarray, tgt: np.ndarray, w: np.ndarray) -> float:
+    d = src @ T[:3, :3].T + T[:3, 3] - tgt
+    return float((w * (d**2).sum(1)).sum() / w.sum())
+
+
+def test_transform_invert_roundtrip():
+    g = torch.Generator().manual_seed(0)
+    T = geo.random_se3(5, generator=g, dtype=torch.float64)
+    P = torch.randn(5, 20, 3, generator=g, dtype=torch.float64)
+    back = geo.transform_points(geo.invert_transform(T), geo.transform_points(T, P))
+    torch.testing.assert_close(back, P)
+    torch.testing.assert_close(T @ geo.invert_transform(T), torch.eye(4, dtype=torch.float64).expand(5, 4, 4))
+    assert geo.is_rigid(T).all()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_procrustes_matches_scipy_random_and_noisy(noise):
+    rng = np.random.default_rng(1)
+    B, N = 6, 40
+    src = rng.normal(size=(B, N, 3)) * 0.1
+    T_true = geo.random_se3(B, generator=torch.Generator().manual_seed(2), dtype=torch.float64).numpy()
+    tgt = np.einsum("bij,bnj->bni", T_true[:, :3, :3], src) + T_true[:, None, :3, 3] + rng.normal(size=(B, N, 3)) * noise
+    w = rng.uniform(0.1, 1.0, size=(B, N))
+    T = geo.weighted_procrustes(torch.from_numpy(src), torch.from_numpy(tgt), torch.from_numpy(w)).numpy()
+    for b in range(B):
+        R_ref, t_ref = _scipy_kabsch(src[b], tgt[b], w[b])
+        np.testing.assert_allclose(T[b, :3, :3], R_ref, atol=1e-6)
+        np.testing.assert_allclose(T[b, :3, 3], t_ref, atol=1e-6)
+        if noise == 0.0:
+            np.testing.assert_allclose(T[b], T_true[b], atol=1e-8)
+
+
+def test_procrustes_weights_matter():
+    """Zero-weighted outliers are ignored; uniform weights are not the same answer."""
+    rng = np.random.default_rng(3)
+    src = rng.normal(size=(1, 30, 3))
+    T_true = geo.random_se3(1, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    tgt = geo.transform_points(T_true, torch.from_numpy(src))
+    tgt[0, :5] += 5.0  # outliers
+    w = torch.ones(1, 30, dtype=torch.float64)
+    w[0, :5] = 0.0
+    T_w = geo.weighted_procrustes(torch.from_numpy(src), tgt, w)
+    T_u = geo.weighted_procrustes(torch.from_numpy(src), tgt)
+    torch.testing.assert_close(T_w, T_true, atol=1e-6, rtol=0)
+    assert (T_u - T_true).abs().max() > 0.1
+
+
+def test_procrustes_fixes_reflections():
+    """A mirrored target: the unconstrained optimum is a reflection; ours must stay a proper rotation and
+    agree with scipy's (also proper) optimum."""
+    rng = np.random.default_rng(5)
+    src = rng.normal(size=(4, 25, 3))
+    mirror = np.diag([1.0, 1.0, -1.0])
+    tgt = src @ mirror.T
+    T = geo.weighted_procrustes(torch.from_numpy(src), torch.from_numpy(tgt))
+    assert geo.is_rigid(T).all()
+    det = torch.linalg.det(T[:, :3, :3])
+    torch.testing.assert_close(det, torch.ones(4, dtype=torch.float64))
+    for b in range(4):
+        R_ref, t_ref = _scipy_kabsch(src[b], tgt[b], np.ones(25))
+        T_ref = np.eye(4)
+        T_ref[:3, :3], T_ref[:3, 3] = R_ref, t_ref
+        # same (minimal) residual as the reference proper optimum
+        assert abs(_residual(T[b].numpy(), src[b], tgt[b], np.ones(25)) - _residual(T_ref, src[b], tgt[b], np.ones(25))) < 1e-8
+
+
+def test_procrustes_planar_cloud_exact():
+    """A planar (rank-2) cloud still determines the rotation; the det fix picks the proper one."""
+    rng = np.random.default_rng(6)
+    src = np.concatenate([rng.normal(size=(3, 30, 2)), np.zeros((3, 30, 1))], axis=-1)
+    T_true = geo.random_se3(3, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    tgt = geo.transform_points(T_true, torch.from_numpy(src))
+    T = geo.weighted_procrustes(torch.from_numpy(src), tgt)
+    torch.testing.assert_close(T, T_true, atol=1e-7, rtol=0)
+
+
+def test_procrustes_collinear_cloud_aligns_points():
+    """Collinear points fix only two rotational DoF: compare the aligned points, not the matrices."""
+    rng = np.random.default_rng(8)
+    s = rng.normal(size=(2, 20, 1))
+    src = s * np.array([1.0, 2.0, -0.5])
+    T_true = geo.random_se3(2, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    tgt = geo.transform_points(T_true, torch.from_numpy(src))
+    T = geo.weighted_procrustes(torch.from_numpy(src), tgt)
+    assert geo.is_rigid(T).all()
+    torch.testing.assert_close(geo.transform_points(T, torch.from_numpy(src)), tgt, atol=1e-7, rtol=0)
+
+
+def test_procrustes_gradcheck_float64():
+    g = torch.Generator().manual_seed(10)
+    src = torch.randn(2, 6, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    tgt = (src.detach() @ geo.random_rotation(2, generator=g, dtype=torch.float64).transpose(1, 2)
+           + 0.1 * torch.randn(2, 6, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    w = torch.rand(2, 6, generator=g, dtype=torch.float64).add(0.1).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, b, c: geo.weighted_procrustes(a, b, c, gradient_eps=0.0), (src, tgt, w))
+
+
+@pytest.mark.parametrize("case", ["planar", "collinear", "identical", "single_point"])
+def test_procrustes_gradients_finite_when_degenerate(case):
+    g = torch.Generator().manual_seed(11)
+    if case == "planar":
+        src = torch.cat([torch.randn(2, 10, 2, generator=g), torch.zeros(2, 10, 1)], dim=-1)
+    elif case == "collinear":
+        src = torch.randn(2, 10, 1, generator=g) * torch.tensor([1.0, 0.5, 0.2])
+    elif case == "identical":
+        src = torch.ones(2, 10, 3)
+    else:
+        src = torch.randn(2, 1, 3, generator=g)
+    src = src.double().requires_grad_(True)
+    tgt = src.detach().clone().requires_grad_(True)
+    T = geo.weighted_procrustes(src, tgt)
+    (T[:, :3, :3].sum() + T[:, :3, 3].square().sum()).backward()
+    assert torch.isfinite(T).all()
+    assert torch.isfinite(src.grad).all() and torch.isfinite(tgt.grad).all()
+
+
+def test_procrustes_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="weighted_procrustes"):
+        geo.weighted_procrustes(torch.zeros(1, 5, 3), torch.zeros(1, 4, 3))
+    with pytest.raises(ValueError, match="weights"):
+        geo.weighted_procrustes(torch.zeros(1, 5, 3), torch.zeros(1, 5, 3), torch.ones(1, 4))
+
+
+def test_errors_and_random_rotations():
+    g = torch.Generator().manual_seed(12)
+    R = geo.random_rotation(100, generator=g, dtype=torch.float64)
+    assert geo.is_rigid(geo.make_transform(R, torch.zeros(100, 3, dtype=torch.float64))).all()
+    angle = torch.tensor([0.3, 1.0, 3.0], dtype=torch.float64)
+    axis = torch.nn.functional.normalize(torch.randn(3, 3, generator=g, dtype=torch.float64), dim=-1)
+    import roma
+
+    R_rel = roma.rotvec_to_rotmat(angle[:, None] * axis)
+    err = geo.rotation_error_deg(R[:3] @ R_rel, R[:3])
+    torch.testing.assert_close(err, torch.rad2deg(angle))
+    T1 = geo.make_transform(R[:3], torch.zeros(3, 3, dtype=torch.float64))
+    T2 = geo.make_transform(R[:3], torch.tensor([[0.003, 0.004, 0.0]] * 3, dtype=torch.float64))
+    torch.testing.assert_close(geo.translation_error(T1, T2), torch.full((3,), 0.005, dtype=torch.float64))
+    yaw = geo.random_yaw(50, axis=(0.0, 0.0, 1.0), generator=g, dtype=torch.float64)
+    torch.testing.assert_close(yaw @ torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(50, 3))

@@ -1,0 +1,78 @@
+"""`semcorr predict` end to end on a simulated demonstration and a novel scene (in-process)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from semcorr.cli import main
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    import lightning as L
+
+    from semcorr.model.demo_data import pair_from_roi
+    from semcorr.model.data import CrossPoseDataModule
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.perception.io import save_demonstration, save_scene
+    from semcorr.perception.pipeline import process_demonstration
+    from semcorr.registry import create_backbone, create_roi_estimator, create_tracker
+    from semcorr.sim import DemoConfig, generate_mugs, make_pour_demo, make_pour_scene
+
+    root = tmp_path_factory.mktemp("predict")
+    cfg = DemoConfig(render_trajectory=False)
+    train, test = generate_mugs("train", 2, cache_dir=root / "assets"), generate_mugs("test", 2, cache_dir=root / "assets")
+    demo = make_pour_demo(train[0], train[1], seed=0, config=cfg)
+    scene = make_pour_scene(test[0], test[1], seed=5, config=cfg)
+    save_demonstration(demo, root / "demo")
+    save_scene(scene, root / "scene")
+    roi = process_demonstration(demo, create_backbone("tiny_test"), create_roi_estimator("closest_contact"),
+                                create_tracker("ground_truth"), feature_cache_dir=root / "features")
+    data = CrossPoseDataModule(num_points=64, batch_size=2, steps=2, val_transforms=1)
+    data.add_pairs([pair_from_roi(roi, {"source": "test"})])
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 32}, feature_dim=data.feature_dim,
+                             backbone="tiny_test")
+    trainer = L.Trainer(max_steps=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        default_root_dir=root, enable_model_summary=False)
+    trainer.fit(module, datamodule=data)
+    trainer.save_checkpoint(root / "model.ckpt")
+    return root
+
+
+@pytest.mark.slow
+def test_predict_writes_json_png_and_ply(trained, capsys):
+    out = trained / "out"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "scene"), "--out", str(out), "--part-matcher", "nearest_neighbor", "--ply"])
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    T = np.asarray(record["T_goal_from_observed"])
+    assert T.shape == (4, 4)
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5)
+    assert np.linalg.det(T[:3, :3]) > 0.99 and np.allclose(T[3], [0, 0, 0, 1])
+    assert record["backbone"] == "tiny_test" and record["regions"]["source"] == "nearest_neighbor"
+    assert record["roi_points"]["manipulator"] > 0 and record["refinement"] is not None
+    import cv2
+
+    picture = cv2.imread(str(out / "scene" / "prediction.png"))
+    assert picture is not None and picture.shape == (480, 640, 3)
+    assert (out / "scene" / "manipulator_predicted.ply").read_text().startswith("ply\n")
+
+
+def test_predict_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
+    rc = main(["predict", "--ckpt", str(tmp_path / "nope.ckpt"), "--demo", "d", "--scene", "s"])
+    assert rc == 2
+    assert "nope.ckpt: no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_predict_bad_scene_writes_nothing(trained, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "scene"), str(tmp_path / "missing_scene"), "--out", str(out)])
+    assert rc == 1
+    assert "missing_scene" in capsys.readouterr().err
+    assert not out.exists()

@@ -1,0 +1,223 @@
+"""Training pairs, augmentation, losses, the Lightning module (checkpoints) and an overfit run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from semcorr.contracts.model import CrossPoseOutput
+from semcorr.geometry import invert_transform, random_se3, transform_points
+from semcorr.model.data import CrossPoseDataModule, TrainingPair, load_pair, save_pair
+from semcorr.model.losses import cross_pose_losses
+from semcorr.model.synthetic import make_synthetic_pair
+
+
+def _trainer(tmp_path, **kwargs):
+    import lightning as L
+
+    defaults = dict(logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                    accelerator="cpu", default_root_dir=str(tmp_path))
+    return L.Trainer(**{**defaults, **kwargs})
+
+
+# ---------------------------------------------------------------------------- pairs on disk
+def test_save_load_roundtrip(tmp_path):
+    pair = make_synthetic_pair(seed=1, feature_dim=5, n_points=64)
+    path = save_pair(tmp_path / "p.npz", pair)
+    back = load_pair(path)
+    for name in ("points_a", "feats_a", "points_b", "feats_b"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(pair, name))
+        assert getattr(back, name).dtype == np.float32
+    np.testing.assert_array_equal(back.T_goal_from_start, pair.T_goal_from_start)
+    assert back.T_goal_from_start.dtype == np.float64
+    assert back.meta == pair.meta and back.feature_dim == 5
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic write leaves no temporary file
+
+
+def _write_npz(path, **arrays):
+    np.savez(path, **arrays)
+    return path
+
+
+def test_load_pair_errors_name_file_and_field(tmp_path):
+    good = make_synthetic_pair(seed=2, feature_dim=3, n_points=32)
+    fields = {n: getattr(good, n) for n in ("points_a", "feats_a", "points_b", "feats_b", "T_goal_from_start")}
+    meta = np.array("{}")
+    missing = _write_npz(tmp_path / "missing.npz", **{k: v for k, v in fields.items() if k != "feats_b"}, meta=meta)
+    with pytest.raises(ValueError, match=r"missing\.npz.*feats_b"):
+        load_pair(missing)
+    bad_shape = _write_npz(tmp_path / "shape.npz", **{**fields, "feats_a": fields["feats_a"][:-1]}, meta=meta)
+    with pytest.raises(ValueError, match=r"shape\.npz.*feats_a"):
+        load_pair(bad_shape)
+    T = fields["T_goal_from_start"].copy()
+    T[:3, :3] *= 1.1
+    nonrigid = _write_npz(tmp_path / "scaled.npz", **{**fields, "T_goal_from_start": T}, meta=meta)
+    with pytest.raises(ValueError, match=r"scaled\.npz.*T_goal_from_start.*rigid"):
+        load_pair(nonrigid)
+    mismatch = _write_npz(tmp_path / "width.npz", **{**fields, "feats_b": np.zeros((32, 4), np.float32)}, meta=meta)
+    with pytest.raises(ValueError, match=r"width\.npz.*feats_b"):
+        load_pair(mismatch)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_pair(tmp_path / "nope.npz")
+
+
+# ---------------------------------------------------------------------------- data module
+def test_datamodule_feature_dim_and_add_pairs(tmp_path):
+    dm = CrossPoseDataModule(synthetic_pairs=1, synthetic_feature_dim=7, num_points=32, batch_size=2, steps=3)
+    assert dm.feature_dim == 7
+    save_pair(tmp_path / "p.npz", make_synthetic_pair(seed=3, feature_dim=7, n_points=40))
+    dm2 = CrossPoseDataModule(pairs=[str(tmp_path / "p.npz")], num_points=16, batch_size=2, steps=3)
+    dm2.add_pairs([make_synthetic_pair(seed=4, feature_dim=7, n_points=20)])
+    assert dm2.feature_dim == 7 and len(dm2.all_pairs()) == 2
+    dm2.add_pairs([make_synthetic_pair(seed=5, feature_dim=3, n_points=20)])
+    with pytest.raises(ValueError, match="different feature widths"):
+        _ = dm2.feature_dim
+    with pytest.raises(ValueError, match="no training pairs"):
+        _ = CrossPoseDataModule().feature_dim
+
+
+@pytest.mark.parametrize("rotation", ["arbitrary", "upright"])
+def test_augmentation_keeps_the_interaction(rotation):
+    """Every sample is a rigid re-posing of the pair: the ground truth still puts A where it was relative
+    to B; points are resampled (with replacement when the object is smaller than num_points)."""
+    pair = make_synthetic_pair(seed=6, feature_dim=4, n_points=40)
+    dm = CrossPoseDataModule(num_points=64, batch_size=4, steps=5, val_transforms=3, rotation=rotation, seed=1)
+    dm.add_pairs([pair])
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["points_a"].shape == (4, 64, 3) and batch["feats_a"].shape == (4, 64, 4)
+    goal_orig = pair.points_a.astype(np.float64) @ pair.T_goal_from_start[:3, :3].T + pair.T_goal_from_start[:3, 3]
+    starts = []
+    for i in range(4):
+        ia, ib = batch["index_a"][i].numpy(), batch["index_b"][i].numpy()
+        T = batch["T_goal_from_start"][i].double()
+        goal = transform_points(T[None], batch["points_a"][i].double()[None])[0].numpy()
+        d_new = np.linalg.norm(goal[:, None] - batch["points_b"][i].double().numpy()[None], axis=-1)
+        d_old = np.linalg.norm(goal_orig[ia][:, None] - pair.points_b[ib].astype(np.float64)[None], axis=-1)
+        np.testing.assert_allclose(d_new, d_old, atol=1e-5)
+        np.testing.assert_array_equal(batch["feats_a"][i].numpy(), pair.feats_a[ia])
+        starts.append(batch["points_a"][i].mean(0))
+    assert torch.stack(starts).std(0).max() > 0.01  # poses differ between samples
+    if rotation == "upright":  # A only turns about the up axis (camera -y): its y extent is preserved
+        # T_new = T_gt G^-1 with G the augmentation: G^-1 = T_gt^-1 T_new must fix the up axis
+        G_inv = np.linalg.inv(pair.T_goal_from_start[:3, :3]) @ batch["T_goal_from_start"][0, :3, :3].double().numpy()
+        np.testing.assert_allclose(G_inv @ np.array([0, -1.0, 0]), [0, -1.0, 0], atol=1e-5)
+        assert np.abs(G_inv - np.eye(3)).max() > 1e-3
+    # validation transforms are fixed: two loaders give the same batch
+    v1, v2 = next(iter(dm.val_dataloader())), next(iter(dm.val_dataloader()))
+    torch.testing.assert_close(v1["T_goal_from_start"], v2["T_goal_from_start"])
+    assert not torch.allclose(v1["T_goal_from_start"], batch["T_goal_from_start"][: len(v1["T_goal_from_start"])])
+
+
+# ---------------------------------------------------------------------------- losses
+def test_losses_zero_for_perfect_prediction_and_weighted():
+    g = torch.Generator().manual_seed(0)
+    pa, pb = torch.randn(2, 10, 3, generator=g), torch.randn(2, 12, 3, generator=g)
+    T_gt = random_se3(2, generator=g)
+    perfect = CrossPoseOutput(T_gt, transform_points(T_gt, pa), transform_points(invert_transform(T_gt), pb))
+    losses = cross_pose_losses(perfect, pa, pb, T_gt)
+    for k in ("disp", "corr", "cons"):
+        assert losses[k] < 1e-3
+    off = CrossPoseOutput(T_gt, perfect.virtual_a + torch.tensor([0.0, 0.0, 0.5]), perfect.virtual_b)
+    lo = cross_pose_losses(off, pa, pb, T_gt, lambda_disp=1, lambda_corr=1, lambda_cons=1)
+    torch.testing.assert_close(lo["corr"], torch.tensor(0.5), atol=1e-3, rtol=0)
+    torch.testing.assert_close(lo["cons"], torch.tensor(0.5), atol=1e-3, rtol=0)
+    lo2 = cross_pose_losses(off, pa, pb, T_gt, lambda_disp=1, lambda_corr=2, lambda_cons=0)
+    torch.testing.assert_close(lo2["loss"], lo["disp"] + 2 * lo["corr"])
+
+
+# ---------------------------------------------------------------------------- module & checkpoints
+@pytest.mark.parametrize("model_name", ["semcorr", "taxpose"])
+def test_checkpoint_roundtrip_same_prediction(tmp_path, model_name):
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.registry import create_model
+
+    torch.manual_seed(0)
+    small = create_model(model_name, feature_dim=8).contract_test_kwargs()
+    small.pop("feature_dim")
+    dm = CrossPoseDataModule(synthetic_pairs=1, synthetic_feature_dim=6, num_points=32, batch_size=2, steps=3, val_transforms=2)
+    module = CrossPoseModule(model=model_name, model_kwargs=small, feature_dim=dm.feature_dim, lr=1e-3)
+    trainer = _trainer(tmp_path, max_steps=3, limit_val_batches=1, num_sanity_val_steps=0)
+    trainer.fit(module, dm)
+    ckpt = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(ckpt)
+    loaded = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
+    assert loaded.hparams.model == model_name and loaded.model.config() == module.model.config()
+    pair = dm.all_pairs()[0]
+    args = (pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
+    T1, T2 = module.predict_transform(*args), loaded.predict_transform(*args)
+    assert isinstance(T1, np.ndarray) and T1.shape == (4, 4) and T1.dtype == np.float64
+    np.testing.assert_allclose(T1, T2, atol=1e-6)
+    stacked = [torch.from_numpy(np.stack([x, x])) for x in args]
+    batched = loaded.predict_transform(*stacked)
+    assert torch.is_tensor(batched) and batched.shape == (2, 4, 4) and batched.dtype == torch.float64
+    torch.testing.assert_close(batched, module.predict_transform(*stacked))
+    # batched ≈ single (DGCNN's k-NN may flip near-ties between batch layouts: loose tolerance)
+    np.testing.assert_allclose(batched[0].numpy(), T2, atol=1e-2)
+    # a different model after more training would differ: the comparison above is not vacuous
+    with torch.no_grad():
+        for p in loaded.model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    assert np.abs(loaded.predict_transform(*args) - T1).max() > 1e-5
+
+
+def test_predict_transform_is_frame_consistent():
+    """Moving the whole input scene by G moves the prediction to G T G^-1 for translations (exact for our
+    translation-equivariant model, including the module's centring and scaling)."""
+    from semcorr.model.module import CrossPoseModule
+
+    torch.manual_seed(0)
+    module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4)
+    for head in (module.model.residual_a, module.model.residual_b):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    pair = make_synthetic_pair(seed=7, feature_dim=4, n_points=40)
+    T = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
+    shift = np.array([0.3, -0.2, 0.5], np.float32)
+    T2 = module.predict_transform(pair.points_a + shift, pair.feats_a, pair.points_b + shift, pair.feats_b)
+    G = np.eye(4)
+    G[:3, 3] = shift
+    np.testing.assert_allclose(T2, G @ T @ np.linalg.inv(G), atol=2e-4)  # float32 round-off
+
+
+# ---------------------------------------------------------------------------- overfit
+def overfit_run(tmp_path, steps: int = 150, seed: int = 4, lr: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Train a small SemCorrModel on ONE synthetic pair (two distinct random shapes, A carved to fit B,
+    smooth random features) under fresh arbitrary rotations; return the rotation (deg) and translation (mm)
+    errors on 32 held-out random transforms of that pair."""
+    import lightning as L
+
+    from semcorr.model.module import CrossPoseModule
+
+    L.seed_everything(0, verbose=False)
+    dm = CrossPoseDataModule(num_points=128, batch_size=8, steps=steps, val_transforms=32, rotation="arbitrary", seed=0)
+    dm.add_pairs([make_synthetic_pair(seed=seed, feature_dim=16, n_points=512)])
+    module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 64, "ff_dim": 128}, feature_dim=dm.feature_dim, lr=lr)
+    _trainer(tmp_path, max_steps=steps, limit_val_batches=0, num_sanity_val_steps=0).fit(module, dm)
+    rot, trans = [], []
+    for batch in dm.val_dataloader():
+        T = module.predict_transform(batch["points_a"], batch["feats_a"], batch["points_b"], batch["feats_b"])
+        r, t = module.pose_errors(T, batch["T_goal_from_start"].double(), batch["points_a"].double())
+        rot.append(r.numpy())
+        trans.append(t.numpy())
+    return np.concatenate(rot), np.concatenate(trans)
+
+
+@pytest.mark.slow
+def test_overfit_one_pair_recovers_held_out_transforms(tmp_path):
+    rot, trans = overfit_run(tmp_path)
+    assert np.median(trans) < 2.0, f"median translation error {np.median(trans):.2f} mm"
+    assert np.median(rot) < 2.0, f"median rotation error {np.median(rot):.2f} deg"
+
+
+def test_bf16_mixed_precision_step(tmp_path):
+    """Lightning's bf16 autocast works end to end (the SVD runs in float32 inside)."""
+    from semcorr.model.module import CrossPoseModule
+
+    torch.manual_seed(0)
+    dm = CrossPoseDataModule(synthetic_pairs=1, synthetic_feature_dim=4, num_points=32, batch_size=2, steps=2, val_transforms=2)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=dm.feature_dim)
+    trainer = _trainer(tmp_path, max_steps=2, precision="bf16-mixed", limit_val_batches=1, num_sanity_val_steps=0)
+    trainer.fit(module, dm)
+    metrics = trainer.callback_metrics
+    assert torch.isfinite(metrics["train/loss"]) and torch.isfinite(metrics["val/rot_err_deg_median"])
