@@ -76,3 +76,20 @@ def test_predict_bad_scene_writes_nothing(trained, tmp_path, capsys):
     assert rc == 1
     assert "missing_scene" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_fit_on_a_demonstration_directory_with_the_plugin_shorthand(trained, tmp_path):
+    from semcorr.model.module import CrossPoseModule
+
+    run = tmp_path / "run"
+    rc = main(["fit", "--config", str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"),
+               "--plugin", "tiny_test", "--data.demos", f"[{trained / 'demo'}]", "--data.steps", "2",
+               "--data.num_points", "32", "--data.batch_size", "2", "--data.val_transforms", "1",
+               "--data.feature_cache_dir", str(tmp_path / "features"),
+               "--model.model_kwargs", "{emb_dim: 16, ff_dim: 16}", "--trainer.logger", "false",
+               "--trainer.enable_progress_bar", "false", "--run_dir", str(run)])
+    assert rc == 0
+    module = CrossPoseModule.load_from_checkpoint(next(run.rglob("*.ckpt")), map_location="cpu")
+    assert module.hparams.backbone == "tiny_test" and module.feature_dim == 16
+    assert list((tmp_path / "features").rglob("*")), "features were not cached"
