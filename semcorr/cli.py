@@ -23,6 +23,8 @@ LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test")
 #: ``semcorr bench NAME`` → ``module:function`` taking ``argv`` and returning an exit code
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "train-speed": ("semcorr.bench.train_speed:main", "training speed of the cross-pose models (ms/step)"),
+    "mug-pour": ("semcorr.bench.mug:main_pour", "Mug-Pour benchmark in PyBullet (paper Fig. 5): success vs shots"),
+    "mug-rack": ("semcorr.bench.mug:main_rack", "Mug-Rack benchmark in PyBullet (paper section V-A)"),
 }
 
 TOP_HELP = """usage: semcorr <command> [options]
