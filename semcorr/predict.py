@@ -9,6 +9,9 @@ For every scene it writes, into ``--out/<scene name>/``:
   drawn at the predicted pose;
 * with ``--ply``, ``manipulator_predicted.ply`` and ``manipulandum.ply``.
 
+A scene without object masks is segmented unsupervised (table-plane removal + clustering, roles decided
+by feature similarity to the demonstration's objects; :mod:`semcorr.perception.segment`).
+
 Files are written to temporary names and renamed, so a failed scene leaves nothing half-written.
 """
 
@@ -22,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -86,9 +89,21 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                                 create_tracker(ns.tracker))
     matcher = create_part_matcher(ns.part_matcher)
     scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
+    demo_features: tuple[np.ndarray, np.ndarray] | None = None
     written = []
     for path, scene in track(list(zip(ns.scene, scenes)), description="predicting", transient=True):
         out = Path(ns.out) / Path(path).name if ns.out else Path(path) / "predictions"
+        masks_from = "given"
+        if scene.mask_a is None or scene.mask_b is None:
+            from semcorr.perception.pipeline import demo_clouds
+            from semcorr.perception.segment import segment_scene
+
+            seg_backbone = backbone if backbone is not None else create_backbone(DEFAULT_BACKBONE)
+            if demo_features is None:
+                whole_a, whole_b = demo_clouds(demo, seg_backbone)
+                demo_features = (whole_a.features, whole_b.features)
+            scene = segment_scene(scene, seg_backbone, *demo_features)
+            masks_from = "plane_cluster"
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
         prediction = predict_scene(module, scene, regions, backbone)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
@@ -109,6 +124,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "scene": str(path), "checkpoint": str(ckpt), "model": hp["model"], "backbone": hp.get("backbone"),
             "T_goal_from_observed": T.tolist(),
             "frame": "camera (OpenCV: x right, y down, z forward), metres",
+            "object_masks": masks_from,
             "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
             "regions": {"source": regions.source, "score_manipulator": regions.score_a,
                         "score_manipulandum": regions.score_b},

@@ -29,6 +29,7 @@ def trained(tmp_path_factory):
     scene = make_pour_scene(test[0], test[1], seed=5, config=cfg)
     save_demonstration(demo, root / "demo")
     save_scene(scene, root / "scene")
+    save_scene(type(scene)(scene.frame, scene.intrinsics, None, None, "unmasked", scene.meta), root / "unmasked")
     roi = process_demonstration(demo, create_backbone("tiny_test"), create_roi_estimator("closest_contact"),
                                 create_tracker("ground_truth"), feature_cache_dir=root / "features")
     data = CrossPoseDataModule(num_points=64, batch_size=2, steps=2, val_transforms=1)
@@ -60,6 +61,18 @@ def test_predict_writes_json_png_and_ply(trained, capsys):
     picture = cv2.imread(str(out / "scene" / "prediction.png"))
     assert picture is not None and picture.shape == (480, 640, 3)
     assert (out / "scene" / "manipulator_predicted.ply").read_text().startswith("ply\n")
+    assert record["object_masks"] == "given"
+
+
+@pytest.mark.slow
+def test_predict_segments_a_scene_without_masks(trained):
+    out = trained / "out_unmasked"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "unmasked"), "--out", str(out), "--part-matcher", "affcorrs"])
+    assert rc == 0
+    record = json.loads((out / "unmasked" / "prediction.json").read_text())
+    assert record["object_masks"] == "plane_cluster"
+    assert record["roi_points"]["manipulator"] > 0 and record["roi_points"]["manipulandum"] > 0
 
 
 def test_predict_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
