@@ -1,0 +1,488 @@
+"""``semcorr bench mug-pour|mug-rack``: the PyBullet benchmark of paper section V-A (Fig. 5, left).
+
+For each method, shot count k and seed s: k training pairs are drawn at random (from seed and k only, so
+every method sees the same data) from the training pool (5 train-family mugs → 25 ordered pairs for
+Mug-Pour; 5 mugs × 5 racks for Mug-Rack), one demonstration each; a model is fitted (same steps, batch and
+random SE(3) augmentation for every method) and evaluated on the test pairs (test-family mugs) in
+simulation. Methods: ``semcorr`` (backbone features), ``semcorr-nosem`` (geometry only, C = 0) and
+``taxpose`` (geometry only; it ignores features anyway).
+
+Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
+seed<s>.json`` and skipped on the next run when its config matches. Demonstrations, scenes and features are
+computed lazily, once per run (feature maps cached under ``OUT/cache/features``). Outputs: ``results.json``,
+``results.md``, ``success_vs_shots.png`` and a few prediction pictures under ``pictures/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from semcorr.bench.oneshot import OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score
+from semcorr.defaults import DEFAULT_BACKBONE
+from semcorr.paths import atomic_write_bytes, atomic_write_text
+
+
+@dataclass(frozen=True)
+class Method:
+    """A benchmarked method: a model plugin and whether it gets the backbone's features."""
+
+    model: str
+    features: bool
+    label: str
+
+
+METHODS: dict[str, Method] = {
+    "semcorr": Method("semcorr", True, "Ours (semantic)"),
+    "semcorr-nosem": Method("semcorr", False, "Ours, no semantic features"),
+    "taxpose": Method("taxpose", False, "TAX-Pose"),
+}
+
+#: success rates (fraction) reported in the paper, per task/setting → method → shots ("" = shots not stated)
+PAPER: dict[str, dict[str, dict[str, float]]] = {
+    "mug-pour/upright": {"semcorr": {"1": 0.66, "2": 0.68, "5": 0.78}, "taxpose": {"1": 0.53, "2": 0.55, "5": 0.56}},
+    "mug-rack/arbitrary": {"semcorr": {"": 0.78}, "taxpose": {"": 0.41}},
+    "mug-rack/upright": {"semcorr": {"": 1.0}, "taxpose": {"": 1.0}},
+}
+
+
+@dataclass
+class Profile:
+    """Data and model sizes. Lengths in metres."""
+
+    backbone: str = DEFAULT_BACKBONE
+    backbone_kwargs: dict = field(default_factory=dict)
+    part_matcher: str = "affcorrs"
+    part_matcher_kwargs: dict = field(default_factory=dict)
+    n_mugs: int = 5  # per family
+    n_racks: int = 5  # Mug-Rack: pool = mugs × racks
+    n_train_pairs: int = 25
+    n_test_pairs: int = 25
+    steps: int = 1000
+    batch_size: int = 8
+    num_points: int = 256
+    lr: float = 1e-4
+    #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
+    model_kwargs: dict = field(default_factory=lambda: {
+        "semcorr": {"emb_dim": 128, "ff_dim": 256},
+        #: measured on the 2-core CPU (loaded): 1.46× the ms/step of semcorr's profile
+        "taxpose": {"emb_dim": 128, "edge_widths": [32, 32, 64], "k": 10, "ff_dim": 256},
+    })
+
+
+PROFILES: dict[str, Profile] = {
+    "cpu": Profile(),
+    "smoke": Profile(
+        backbone="tiny_test", part_matcher="nearest_neighbor", part_matcher_kwargs={"backbone": "tiny_test"},
+        n_mugs=2, n_racks=1, n_train_pairs=2, n_test_pairs=2, steps=3, batch_size=2, num_points=64,
+        model_kwargs={"semcorr": {"emb_dim": 32, "ff_dim": 64},
+                      "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64}}),
+}
+
+
+@dataclass
+class BenchConfig:
+    task: str  # "mug-pour" or "mug-rack"
+    setting: str = "upright"
+    shots: list[int] = field(default_factory=lambda: [1, 2, 5])
+    seeds: int = 5
+    methods: list[str] = field(default_factory=lambda: ["semcorr", "taxpose", "semcorr-nosem"])
+    profile_name: str = "cpu"
+    profile: Profile = field(default_factory=Profile)
+    quick: bool = False
+    refine: bool = True
+    novel_roi: str = "matcher"
+    roi_estimator: str = "closest_contact"
+    d_thres: float = 0.03
+    tracker: str = "ground_truth"
+    n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
+
+    def run_key(self, method: str) -> dict[str, Any]:
+        """Everything a (method, shots, seed) result depends on besides shots and seed."""
+        p = self.profile
+        return {
+            "task": self.task, "setting": self.setting, "method": method, "model": METHODS[method].model,
+            "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
+            "backbone": p.backbone if METHODS[method].features else None,
+            "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
+            "matcher": None if self.novel_roi == "oracle" else [p.part_matcher, p.part_matcher_kwargs, p.backbone],
+            "novel_roi": self.novel_roi, "refine": self.refine, "steps": p.steps, "batch_size": p.batch_size,
+            "num_points": p.num_points, "lr": p.lr, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
+            "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
+            "roi": [self.roi_estimator, self.d_thres, self.tracker],
+        }
+
+    def test_indices(self) -> list[int]:
+        n = self.profile.n_test_pairs
+        if self.quick and n > 5:
+            return sorted(int(i) for i in np.random.default_rng(0).choice(n, 5, replace=False))
+        return list(range(n))
+
+
+def _key_hash(key: dict) -> str:
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def train_indices(n_pool: int, shots: int, seed: int) -> list[int]:
+    """The ``shots`` training pairs of seed ``seed``: the same for every method (like-for-like)."""
+    return sorted(int(i) for i in np.random.default_rng([seed, shots]).choice(n_pool, shots, replace=False))
+
+
+def scene_goal_world(scene, T_goal_from_observed: np.ndarray) -> np.ndarray:
+    """(4, 4) T_world_from_a at the goal: the manipulator's observed pose moved by the camera-frame motion."""
+    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
+    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
+    return T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
+
+
+def rack_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
+    """Mug-Rack success (1/0) of the mug moved by ``T_goal_from_observed`` (camera frame) in ``scene``."""
+    from semcorr.sim import asset_from_meta, evaluate_rack
+
+    mug = asset_from_meta(scene.meta["asset_a"], asset_cache)
+    rack = asset_from_meta(scene.meta["asset_b"], asset_cache)
+    return evaluate_rack(mug, rack, scene_goal_world(scene, T_goal_from_observed),
+                         np.asarray(scene.meta["T_world_from_b"], float))
+
+
+class Workspace:
+    """Lazily built, memoised data of one benchmark run: object pairs, demos, scenes, RoIs, regions."""
+
+    def __init__(self, cfg: BenchConfig, out: Path):
+        from semcorr.registry import create_roi_estimator, create_tracker
+
+        self.cfg, self.out = cfg, out
+        self.feature_cache = out / "cache" / "features"
+        self._memo: dict[Any, Any] = {}
+        self.roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
+        self.tracker = create_tracker(cfg.tracker)
+        self.train_pool = self._pool("train")[: cfg.profile.n_train_pairs]
+        self.test_pool = self._pool("test")[: cfg.profile.n_test_pairs]
+
+    def _pool(self, family: str) -> list[tuple[Any, Any]]:
+        from semcorr.sim import generate_mugs, generate_rack
+
+        p = self.cfg.profile
+        mugs = generate_mugs(family, p.n_mugs, seed=0)
+        if self.cfg.task == "mug-pour":
+            return [(a, b) for a in mugs for b in mugs]
+        racks = [generate_rack(i, seed=0) for i in range(p.n_racks)]
+        return [(m, r) for m in mugs for r in racks]
+
+    def _get(self, key, make):
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
+
+    @property
+    def sim_config(self):
+        from semcorr.sim import DemoConfig
+
+        return DemoConfig(setting=self.cfg.setting, render_trajectory=False)
+
+    def backbone(self):
+        from semcorr.registry import create_backbone
+
+        p = self.cfg.profile
+        return self._get("backbone", lambda: create_backbone(p.backbone, **p.backbone_kwargs))
+
+    def matcher(self):
+        from semcorr.registry import create_part_matcher
+
+        p = self.cfg.profile
+        return self._get("matcher", lambda: create_part_matcher(p.part_matcher, **p.part_matcher_kwargs))
+
+    def demo(self, i: int):
+        from semcorr.sim import make_pour_demo, make_rack_demo
+
+        make = make_pour_demo if self.cfg.task == "mug-pour" else make_rack_demo
+        return self._get(("demo", i), lambda: make(*self.train_pool[i], seed=i, config=self.sim_config))
+
+    def roi(self, i: int):
+        """Region of interaction of training demo ``i`` with the backbone's features."""
+        from semcorr.perception.pipeline import process_demonstration
+
+        return self._get(("roi", i), lambda: process_demonstration(
+            self.demo(i), self.backbone(), self.roi_estimator, self.tracker, feature_cache_dir=self.feature_cache))
+
+    def pair(self, i: int, features: bool):
+        from semcorr.model.demo_data import pair_from_roi
+
+        pair = pair_from_roi(self.roi(i), {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone})
+        if not features:
+            pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
+                           feats_b=np.zeros((len(pair.points_b), 0), np.float32), meta={**pair.meta, "backbone": None})
+        return pair
+
+    def scene(self, j: int):
+        from semcorr.sim import make_pour_scene, make_rack_scene
+
+        make = make_pour_scene if self.cfg.task == "mug-pour" else make_rack_scene
+        return self._get(("scene", j), lambda: make(*self.test_pool[j], seed=1000 + j, config=self.sim_config))
+
+    def regions(self, demo_index: int, j: int):
+        """RoI masks on test scene ``j``: the oracle's, or transferred from training demo ``demo_index``."""
+        from semcorr.inference import transfer_regions
+
+        if self.cfg.novel_roi == "oracle":
+            return self._get(("oracle_regions", j), lambda: oracle_regions(self.scene(j), self.roi_estimator))
+        demo = self.demo(demo_index)
+        return self._get(("regions", demo_index, j), lambda: transfer_regions(
+            self.matcher(), demo.frames[0].color, self.roi(demo_index), (demo.mask_a, demo.mask_b), self.scene(j)))
+
+    def full_clouds(self, j: int):
+        from semcorr.perception.pipeline import cloud_from_scene
+
+        s = self.scene(j)
+        return self._get(("full", j), lambda: (cloud_from_scene(s, s.mask_a, None), cloud_from_scene(s, s.mask_b, None)))
+
+    def score(self, j: int, T_goal_from_observed: np.ndarray) -> float:
+        scorer = pour_score if self.cfg.task == "mug-pour" else rack_score
+        return float(scorer(self.scene(j), T_goal_from_observed).success)
+
+
+def _progress():
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=False)
+
+
+def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir: Path) -> dict[str, Any]:
+    """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
+    import cv2
+
+    from semcorr.inference import draw_prediction, predict_scene
+
+    cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
+    t0 = time.perf_counter()
+    chosen = train_indices(len(ws.train_pool), shots, seed)
+    pairs = [ws.pair(i, m.features) for i in chosen]
+    one = OneShotConfig(backbone=p.backbone if m.features else None, model=m.model, steps=p.steps,
+                        batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
+                        model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting)
+    t_train = time.perf_counter()
+    module, _ = fit_pairs(pairs, one, run_dir)
+    t_train = time.perf_counter() - t_train
+    import wandb
+
+    wandb.finish()  # the next fit gets its own offline run in its own folder
+    backbone = ws.backbone() if m.features else None
+    per_pair, errors = [], {}
+    test = cfg.test_indices()
+    bar = progress.add_task(f"  {method} {shots}-shot seed {seed}: test pairs", total=len(test))
+    for n, j in enumerate(test):
+        scene = ws.scene(j)
+        try:
+            regions = ws.regions(chosen[0], j)
+            pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=ws.feature_cache)
+        except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
+            per_pair.append(0.0)
+            errors[scene.name] = str(exc)
+            progress.advance(bar)
+            continue
+        full_a, full_b = ws.full_clouds(j)
+        if cfg.refine:
+            from semcorr.refine import refine_pose
+
+            pred.T_goal_from_observed = np.asarray(
+                refine_pose(pred.T_goal_from_observed, full_a.points, full_b.points).T_refined, np.float64)
+        success = ws.score(j, pred.T_goal_from_observed)
+        per_pair.append(success)
+        if seed == 0 and n < cfg.n_pictures:
+            picture = draw_prediction(scene, pred, full_a.points, text=f"{method} {shots}-shot: {100 * success:.0f}%")
+            _, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+            atomic_write_bytes(ws.out / "pictures" / method / f"shots{shots}_{scene.name}.png", png.tobytes())
+        progress.advance(bar)
+    progress.remove_task(bar)
+    return {
+        "method": method, "shots": shots, "seed": seed, "train_pairs": chosen,
+        "train_pair_names": [pair.meta["source"] for pair in pairs],
+        "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
+        "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
+    }
+
+
+def oracle_success(ws: Workspace) -> dict[str, Any]:
+    """Mean success of the oracle interaction pose on the test pairs (cached under OUT/cache)."""
+    key = {"task": ws.cfg.task, "setting": ws.cfg.setting, "test_pairs": ws.cfg.test_indices(),
+           "n_mugs": ws.cfg.profile.n_mugs, "n_racks": ws.cfg.profile.n_racks}
+    path = ws.out / "cache" / "oracle.json"
+    if path.exists():
+        cached = json.loads(path.read_text())
+        if cached.get("key") == key:
+            return cached["result"]
+    per_pair = [ws.score(j, observed_to_oracle_goal(ws.scene(j))) for j in ws.cfg.test_indices()]
+    result = {"mean": float(np.mean(per_pair)), "per_pair": per_pair}
+    atomic_write_text(path, json.dumps({"key": key, "result": result}, indent=1))
+    return result
+
+
+def summarise(per_seed: list[float]) -> dict[str, Any]:
+    x = np.asarray(per_seed, float)
+    stderr = float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+    return {"mean": float(x.mean()), "stderr": stderr, "per_seed": [float(v) for v in x]}
+
+
+def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
+    """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paper = PAPER.get(f"{cfg.task}/{cfg.setting}", {})
+    cols = [str(k) for k in cfg.shots]
+    lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
+             f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
+             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, novel RoI: {cfg.novel_roi}, "
+             f"refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
+             "|---|" + "---|" * (len(cols) + 1)]
+    for method, res in results["methods"].items():
+        cells = [f"{100 * res['shots'][k]['mean']:.0f} ± {100 * res['shots'][k]['stderr']:.0f} %"
+                 f" (n={len(res['shots'][k]['per_seed'])})" if k in res["shots"] else "–" for k in cols]
+        ref = paper.get(method, {})
+        ref_text = ", ".join(f"{k + '-shot ' if k else ''}{100 * v:.0f} %" for k, v in ref.items()) or "–"
+        lines.append(f"| {METHODS[method].label} (`{method}`) | " + " | ".join(cells) + f" | {ref_text} |")
+    lines += ["", "Paper (Fig. 5 / section V-B): Mug-Pour 66/68/78 % vs TAX-Pose 53/55/56 % (1/2/5 shots); "
+              "Mug-Rack arbitrary 78 % vs 41 %, upright 100 % both.", ""]
+    atomic_write_text(out / "results.md", "\n".join(lines))
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for method, res in results["methods"].items():
+        ks = [int(k) for k in cols if k in res["shots"]]
+        mean = np.array([res["shots"][str(k)]["mean"] for k in ks])
+        err = np.array([res["shots"][str(k)]["stderr"] for k in ks])
+        line, = ax.plot(ks, 100 * mean, marker="o", label=METHODS[method].label)
+        ax.fill_between(ks, 100 * (mean - err), 100 * (mean + err), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("number of demonstrations")
+    ax.set_ylabel("success rate (%)")
+    ax.set_xticks([int(k) for k in cols])
+    ax.set_ylim(0, 100)
+    ax.set_title(f"{cfg.task} ({cfg.setting})")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    atomic_write_bytes(out / "success_vs_shots.png", buf.getvalue())
+
+
+def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
+    """Run (or resume) the benchmark into ``out``; returns the ``results.json`` content."""
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    ws = Workspace(cfg, out)
+    if max(cfg.shots) > len(ws.train_pool):
+        raise ValueError(f"--shots {max(cfg.shots)} is more than the {len(ws.train_pool)} training pairs of "
+                         f"profile {cfg.profile_name!r}; use --shots up to {len(ws.train_pool)}")
+    seeds = [0] if cfg.quick else list(range(cfg.seeds))
+    jobs = [(s, k, m) for s in seeds for k in cfg.shots for m in cfg.methods]
+    results: dict[str, dict[str, list[float]]] = {m: {str(k): [] for k in cfg.shots} for m in cfg.methods}
+    done = trained = 0
+    with _progress() as progress:
+        bar = progress.add_task(f"{cfg.task} ({cfg.setting})", total=len(jobs))
+        for seed, shots, method in jobs:
+            key = cfg.run_key(method)
+            path = out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
+            record = None
+            if path.exists():
+                record = json.loads(path.read_text())
+                if record.get("config_hash") != _key_hash(key):
+                    record = None
+            if record is None:
+                progress.update(bar, description=f"{cfg.task}: {method} {shots}-shot seed {seed}")
+                record = run_one(ws, method, shots, seed, progress, path.with_suffix(""))
+                record.update(config_hash=_key_hash(key), config=key)
+                atomic_write_text(path, json.dumps(record, indent=1))
+                trained += 1
+            else:
+                done += 1
+            results[method][str(shots)].append(record["success"])
+            progress.advance(bar)
+        oracle = oracle_success(ws)
+    summary = {
+        "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
+        "quick": cfg.quick, "refine": cfg.refine, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
+        "n_test_pairs": len(cfg.test_indices()),
+        "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
+        "oracle": oracle, "runs": {"trained": trained, "resumed": done},
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    atomic_write_text(out / "results.json", json.dumps(summary, indent=2))
+    write_report(cfg, out, summary)
+    return summary
+
+
+def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
+    parser = argparse.ArgumentParser(prog=f"semcorr bench {task}", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--setting", choices=("upright", "arbitrary"), default="upright",
+                        help="initial pose of the manipulator in the scenes")
+    parser.add_argument("--shots", type=int, nargs="+", default=[1, 2, 5], help="training pairs per model")
+    parser.add_argument("--seeds", type=int, default=5, help="models per shot count (seeds 0..N-1)")
+    parser.add_argument("--methods", default="semcorr,taxpose,semcorr-nosem",
+                        help=f"comma-separated, from: {', '.join(METHODS)}")
+    parser.add_argument("--out", required=True, help="output folder (resumes what is already there)")
+    parser.add_argument("--profile", choices=tuple(PROFILES), default="cpu",
+                        help="cpu: the demo's CPU profile; smoke: tiny, for tests")
+    parser.add_argument("--paper-size", action="store_true", help="the paper's model size (512 wide, 512 points)")
+    parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
+    parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                        help="collision-free refinement of each predicted pose (default on)")
+    parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default="matcher",
+                        help="regions on the test pairs: transferred by the part matcher, or the oracle's")
+    parser.add_argument("--steps", type=int, default=None, help="training steps (default: the profile's)")
+    ns = parser.parse_args(argv)
+    methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise ValueError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
+                         f"valid: {', '.join(METHODS)}")
+    if any(k < 1 for k in ns.shots) or ns.seeds < 1:
+        raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
+    profile = replace(PROFILES[ns.profile])
+    profile.model_kwargs = {k: dict(v) for k, v in profile.model_kwargs.items()}
+    if ns.paper_size:
+        profile.model_kwargs, profile.num_points = {}, 512
+    if ns.steps is not None:
+        if ns.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {ns.steps}")
+        profile.steps = ns.steps
+    cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
+                      methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
+                      quick=ns.quick, refine=ns.refine, novel_roi=ns.novel_roi)
+    return cfg, Path(ns.out)
+
+
+def main(argv: list[str] | None = None, task: str = "mug-pour") -> int:
+    try:
+        cfg, out = _parse(task, argv)
+        summary = run_bench(cfg, out)
+    except ValueError as exc:
+        print(f"semcorr bench {task}: {exc}", file=sys.stderr)
+        return 2
+    for method, res in summary["methods"].items():
+        cells = ", ".join(f"{k}-shot {100 * v['mean']:.0f}±{100 * v['stderr']:.0f}%" for k, v in res["shots"].items())
+        print(f"{method}: {cells}")
+    print(f"oracle {100 * summary['oracle']['mean']:.0f}%; {summary['seconds']:.0f} s; results: {out / 'results.md'}")
+    return 0
+
+
+def main_pour(argv: list[str] | None = None) -> int:
+    return main(argv, "mug-pour")
+
+
+def main_rack(argv: list[str] | None = None) -> int:
+    return main(argv, "mug-rack")

@@ -1,0 +1,84 @@
+"""``semcorr bench mug-pour|mug-rack``: smoke-profile runs end to end, resumability, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from semcorr.bench.mug import METHODS, summarise, train_indices
+from semcorr.cli import main
+
+
+def test_unknown_method_fails_listing_the_valid_ones(tmp_path, capsys):
+    assert main(["bench", "mug-pour", "--profile", "smoke", "--methods", "semcorr,nope", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "'nope'" in err
+    for name in METHODS:
+        assert name in err
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_shot_selection_is_shared_by_methods_and_seeded():
+    assert train_indices(25, 5, 3) == train_indices(25, 5, 3)
+    assert len(set(train_indices(25, 5, 3))) == 5
+    assert train_indices(25, 5, 3) != train_indices(25, 5, 4)
+
+
+def test_summary_statistics():
+    s = summarise([0.2, 0.4, 0.6])
+    assert s["mean"] == pytest.approx(0.4)
+    assert s["stderr"] == pytest.approx(0.2 / 3 ** 0.5)
+    assert summarise([0.5])["stderr"] == 0.0
+
+
+@pytest.mark.slow
+def test_too_many_shots_is_a_clear_error(tmp_path, capsys):
+    assert main(["bench", "mug-pour", "--profile", "smoke", "--shots", "3", "--methods", "taxpose",
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--shots 3" in err and "2 training pairs" in err
+
+
+@pytest.mark.slow
+def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
+    out = tmp_path / "bench"
+    args = ["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1",
+            "--novel-roi", "oracle", "--methods", "semcorr,taxpose", "--out", str(out)]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert {"task", "setting", "backbone", "methods", "oracle", "seconds"} <= set(results)
+    assert results["task"] == "mug-pour" and results["backbone"] == "tiny_test"
+    assert set(results["methods"]) == {"semcorr", "taxpose"}
+    for res in results["methods"].values():
+        one = res["shots"]["1"]
+        assert {"mean", "stderr", "per_seed"} <= set(one)
+        assert len(one["per_seed"]) == 1 and 0.0 <= one["mean"] <= 1.0
+    assert 0.0 <= results["oracle"]["mean"] <= 1.0 and len(results["oracle"]["per_pair"]) == 2
+    assert results["oracle"]["mean"] > 0.5  # the scripted pour works
+    assert results["runs"] == {"trained": 2, "resumed": 0}
+    md = (out / "results.md").read_text()
+    assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
+    assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    pictures = list((out / "pictures").rglob("*.png"))
+    assert pictures, "no prediction pictures written"
+    run_file = out / "runs" / "semcorr" / "shots1" / "seed0.json"
+    record = json.loads(run_file.read_text())
+    assert record["errors"] == {} and len(record["per_pair"]) == 2
+    assert record["train_pairs"] == json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())[
+        "train_pairs"]  # like-for-like: same training data
+    mtime = run_file.stat().st_mtime_ns
+
+    # second run: everything is resumed, nothing trained, the per-seed files are untouched
+    assert main(args) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert again["runs"] == {"trained": 0, "resumed": 2}
+    assert again["methods"] == results["methods"]
+    assert run_file.stat().st_mtime_ns == mtime
+    assert again["seconds"] < results["seconds"] / 2
+
+    # a changed config (part matcher instead of oracle regions) is not taken from the stored results
+    assert main([*args[:-6], "--methods", "taxpose", "--out", str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 0}
+    record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
+    assert record["config"]["novel_roi"] == "matcher" and len(record["per_pair"]) == 2
