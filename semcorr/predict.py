@@ -113,9 +113,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             from semcorr.refine import refine_pose
 
             refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
-            refinement = {"applied": bool(refined.applied), "correction_m": [float(x) for x in refined.correction],
-                          "penetration_before_m": float(refined.penetration_before),
-                          "penetration_after_m": float(refined.penetration_after)}
+            refinement = refined.to_json()
             prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
         T = prediction.T_goal_from_observed
         picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)

@@ -96,6 +96,15 @@ class RefineResult:
     n_penetrating_before: int
     n_penetrating_after: int
 
+    def to_json(self) -> dict:
+        """The correction as a JSON-ready record (metres), as written into prediction files."""
+        return {
+            "applied": bool(self.applied), "correction_m": [float(x) for x in self.correction],
+            "penetration_before_m": float(self.penetration_before),
+            "penetration_after_m": float(self.penetration_after), "iterations": int(self.iterations),
+            "converged": bool(self.converged),
+        }
+
 
 def _points(x, what: str, allow_empty: bool = False) -> np.ndarray:
     arr = np.asarray(x, dtype=np.float64)

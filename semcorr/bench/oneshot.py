@@ -164,11 +164,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
 
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
-        refinement = {
-            "applied": bool(refined.applied), "correction_m": [float(x) for x in refined.correction],
-            "penetration_before_m": float(refined.penetration_before),
-            "penetration_after_m": float(refined.penetration_after), "iterations": int(refined.iterations),
-        }
+        refinement = refined.to_json()
         prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
     lap(f"transfer regions ({regions.source}) + predict{' + refine' if cfg.refine else ''}", t0)
 

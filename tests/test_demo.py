@@ -1,0 +1,28 @@
+"""The README's main job, `semcorr demo`, end to end with a couple of training steps."""
+
+import json
+
+import pytest
+
+from semcorr.cli import main
+
+
+@pytest.mark.slow
+def test_demo_writes_result_picture_and_checkpoint(tmp_path, capsys):
+    run = tmp_path / "demo"
+    assert main(["demo", "--steps", "2", "--run_dir", str(run)]) == 0
+    assert "one-shot Mug-Pour on novel mugs:" in capsys.readouterr().out
+    result = json.loads((run / "result.json").read_text())
+    assert 0.0 <= result["success"] <= 1.0 and result["oracle_success"] >= 0.9
+    assert result["config"]["backbone"] == "dinov2_vits14" and result["config"]["steps"] == 2
+    prediction = json.loads((run / "prediction.json").read_text())
+    assert len(prediction["T_goal_from_observed"]) == 4 and prediction["refinement"] is not None
+    assert (run / "prediction.png").stat().st_size > 10_000
+    assert (run / "model.ckpt").is_file() and (run / "demo" / "demo.json").is_file()
+
+
+def test_demo_rejects_zero_steps(capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["demo", "--steps", "0"])
+    assert err.value.code == 2
+    assert "--steps must be >= 1" in capsys.readouterr().err
