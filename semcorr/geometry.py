@@ -1,4 +1,4 @@
-"""Batched rigid-body geometry in torch.
+"""Batched rigid-body geometry in torch (``transform_points`` also takes numpy arrays).
 
 Shapes carry a leading batch dimension ``B``; points are ``(B, N, 3)`` in metres in whatever frame the caller
 uses (the camera frame throughout semcorr); transforms are ``(B, 4, 4)`` homogeneous matrices named
@@ -24,10 +24,12 @@ def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return T
 
 
-def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Apply ``T`` (B, 4, 4) to ``points`` (B, N, 3) → (B, N, 3): ``R p + t``."""
+def transform_points(T, points):
+    """Apply ``T`` (..., 4, 4) to ``points`` (..., N, 3) → (..., N, 3): ``R p + t``.
+
+    Works on torch tensors and numpy arrays alike (batched or a single (4, 4) with (N, 3))."""
     R, t = T[..., :3, :3], T[..., :3, 3]
-    return points @ R.transpose(-1, -2) + t.unsqueeze(-2)
+    return points @ R.swapaxes(-1, -2) + t[..., None, :]
 
 
 def invert_transform(T: torch.Tensor) -> torch.Tensor:

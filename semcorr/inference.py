@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.contracts import Backbone, PartMatcher
+from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
 from semcorr.perception.features import FeatureSettings
 from semcorr.perception.pipeline import CloudOptions, cloud_from_scene
@@ -103,6 +104,17 @@ def predict_scene(
                       {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b)})
 
 
+def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np.ndarray) -> Any:
+    """Collision-free refinement (:func:`semcorr.refine.refine_pose`) of ``prediction`` in place, with the
+    full observed clouds ``points_a`` (N, 3) / ``points_b`` (M, 3) (camera frame, metres); returns the
+    :class:`~semcorr.refine.RefineResult`."""
+    from semcorr.refine import refine_pose
+
+    refined = refine_pose(prediction.T_goal_from_observed, points_a, points_b)
+    prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
+    return refined
+
+
 def draw_prediction(
     scene: Scene,
     prediction: Prediction,
@@ -120,7 +132,7 @@ def draw_prediction(
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(dim, contours, -1, colour, 2)
     T = prediction.T_goal_from_observed
-    moved = points_a @ T[:3, :3].T + T[:3, 3]
+    moved = transform_points(T, points_a)
     moved = moved[moved[:, 2] > 1e-3]
     if len(moved):
         uv = project(moved, scene.intrinsics)

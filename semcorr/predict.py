@@ -72,7 +72,8 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     import cv2
     from rich.progress import track
 
-    from semcorr.inference import draw_prediction, predict_scene, transfer_regions
+    from semcorr.geometry import transform_points
+    from semcorr.inference import draw_prediction, predict_scene, refine_prediction, transfer_regions
     from semcorr.model.module import CrossPoseModule
     from semcorr.perception.io import load_demonstration, load_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -110,11 +111,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         refinement: dict[str, Any] | None = None
         if ns.refine:
-            from semcorr.refine import refine_pose
-
-            refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
-            refinement = refined.to_json()
-            prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
+            refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
         T = prediction.T_goal_from_observed
         picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
         ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
@@ -129,7 +126,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "refinement": refinement,
         }
         if ns.ply:
-            moved = full_a.points @ T[:3, :3].T + T[:3, 3]
+            moved = transform_points(T, full_a.points)
             atomic_write_bytes(out / "manipulator_predicted.ply", _ply_bytes(moved, (255, 150, 0)))
             atomic_write_bytes(out / "manipulandum.ply", _ply_bytes(full_b.points, (0, 220, 255)))
         atomic_write_bytes(out / "prediction.png", png.tobytes())

@@ -11,7 +11,7 @@ from semcorr.sim.assets import generate_mug, generate_rack, rack_params
 from semcorr.sim.oracle import hang_pose, pour_pose
 from semcorr.sim.pour import PourConfig, ball_grid, evaluate_pour, inside_mug
 from semcorr.sim.rack import evaluate_rack
-from semcorr.sim.world import transform_points
+from semcorr.geometry import transform_points
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,9 @@ from scipy.spatial.transform import Rotation
 from semcorr.sim.assets import generate_mug, generate_rack
 from semcorr.sim.demos import (DemoConfig, asset_from_meta, make_pour_demo, make_pour_scene, make_rack_demo, trajectory,
                                write_records)
-from semcorr.sim.world import Camera, SimWorld, backproject, transform_points
+from semcorr.geometry import transform_points
+from semcorr.sim.world import Camera, SimWorld
+from semcorr.types import Intrinsics
 
 
 @pytest.fixture(scope="module")
@@ -19,6 +21,16 @@ def assets(tmp_path_factory):
     cache = tmp_path_factory.mktemp("assets")
     return {"a": generate_mug("train", 0, 0, cache), "b": generate_mug("test", 0, 0, cache),
             "rack": generate_rack(0, 0, cache), "cache": cache}
+
+
+def backproject(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Independent reference for the tests: (H, W, 3) camera-frame points (metres) of a z-depth image (H, W); invalid pixels give z = 0."""
+    H, W = depth.shape
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    z = np.asarray(depth, np.float64)
+    x = (u - intrinsics.cx) / intrinsics.fx * z
+    y = (v - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=-1)
 
 
 def _pose(rotvec, t):

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.bench.oneshot import OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score
+from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score,
+                                   rack_score)
 from semcorr.defaults import DEFAULT_BACKBONE
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
@@ -134,23 +135,6 @@ def _key_hash(key: dict) -> str:
 def train_indices(n_pool: int, shots: int, seed: int) -> list[int]:
     """The ``shots`` training pairs of seed ``seed``: the same for every method (like-for-like)."""
     return sorted(int(i) for i in np.random.default_rng([seed, shots]).choice(n_pool, shots, replace=False))
-
-
-def scene_goal_world(scene, T_goal_from_observed: np.ndarray) -> np.ndarray:
-    """(4, 4) T_world_from_a at the goal: the manipulator's observed pose moved by the camera-frame motion."""
-    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
-    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
-    return T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
-
-
-def rack_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
-    """Mug-Rack success (1/0) of the mug moved by ``T_goal_from_observed`` (camera frame) in ``scene``."""
-    from semcorr.sim import asset_from_meta, evaluate_rack
-
-    mug = asset_from_meta(scene.meta["asset_a"], asset_cache)
-    rack = asset_from_meta(scene.meta["asset_b"], asset_cache)
-    return evaluate_rack(mug, rack, scene_goal_world(scene, T_goal_from_observed),
-                         np.asarray(scene.meta["T_world_from_b"], float))
 
 
 class Workspace:
@@ -261,7 +245,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
     import cv2
 
-    from semcorr.inference import draw_prediction, predict_scene
+    from semcorr.inference import draw_prediction, predict_scene, refine_prediction
 
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
@@ -292,10 +276,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             continue
         full_a, full_b = ws.full_clouds(j)
         if cfg.refine:
-            from semcorr.refine import refine_pose
-
-            pred.T_goal_from_observed = np.asarray(
-                refine_pose(pred.T_goal_from_observed, full_a.points, full_b.points).T_refined, np.float64)
+            refine_prediction(pred, full_a.points, full_b.points)
         success = ws.score(j, pred.T_goal_from_observed)
         per_pair.append(success)
         if seed == 0 and n < cfg.n_pictures:

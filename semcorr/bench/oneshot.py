@@ -73,17 +73,32 @@ def observed_to_oracle_goal(scene) -> np.ndarray:
     return np.linalg.inv(T_wc) @ T_w_goal @ np.linalg.inv(T_w_obs) @ T_wc
 
 
+def scene_goal_world(scene, T_goal_from_observed: np.ndarray) -> np.ndarray:
+    """(4, 4) T_world_from_a at the goal: the manipulator's observed pose moved by the camera-frame motion."""
+    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
+    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
+    return T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
+
+
 def pour_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
     """Pouring success (fraction of balls that land in the target) of the manipulator moved by
     ``T_goal_from_observed`` (camera frame) in simulated ``scene``."""
     from semcorr.sim import asset_from_meta, evaluate_pour
 
-    T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
-    T_w_obs = np.asarray(scene.meta["T_world_from_a"], float)
-    T_w_goal = T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
     mug_a = asset_from_meta(scene.meta["asset_a"], asset_cache)
     mug_b = asset_from_meta(scene.meta["asset_b"], asset_cache)
-    return evaluate_pour(mug_a, mug_b, T_w_goal, np.asarray(scene.meta["T_world_from_b"], float))
+    return evaluate_pour(mug_a, mug_b, scene_goal_world(scene, T_goal_from_observed),
+                         np.asarray(scene.meta["T_world_from_b"], float))
+
+
+def rack_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
+    """Mug-Rack success (1/0) of the mug moved by ``T_goal_from_observed`` (camera frame) in ``scene``."""
+    from semcorr.sim import asset_from_meta, evaluate_rack
+
+    mug = asset_from_meta(scene.meta["asset_a"], asset_cache)
+    rack = asset_from_meta(scene.meta["asset_b"], asset_cache)
+    return evaluate_rack(mug, rack, scene_goal_world(scene, T_goal_from_observed),
+                         np.asarray(scene.meta["T_world_from_b"], float))
 
 
 def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
@@ -113,7 +128,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
 def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     import cv2
 
-    from semcorr.inference import draw_prediction, predict_scene, transfer_regions
+    from semcorr.inference import draw_prediction, predict_scene, refine_prediction, transfer_regions
     from semcorr.model.data import TrainingPair
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -160,12 +175,8 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     full_a = cloud_from_scene(scene, scene.mask_a, None)
     refinement = None
     if cfg.refine:
-        from semcorr.refine import refine_pose
-
         full_b = cloud_from_scene(scene, scene.mask_b, None)
-        refined = refine_pose(prediction.T_goal_from_observed, full_a.points, full_b.points)
-        refinement = refined.to_json()
-        prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
+        refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
     lap(f"transfer regions ({regions.source}) + predict{' + refine' if cfg.refine else ''}", t0)
 
     t0 = time.perf_counter()

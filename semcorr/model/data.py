@@ -20,6 +20,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from torch.utils.data import DataLoader, Dataset
 
+from semcorr.geometry import transform_points
 from semcorr.paths import atomic_write_bytes
 
 _ARRAYS = ("points_a", "feats_a", "points_b", "feats_b", "T_goal_from_start")
@@ -134,9 +135,6 @@ def _about(R: np.ndarray, centre: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return T
 
 
-def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ T[:3, :3].T + T[:3, 3]
-
 
 class CrossPoseDataset(Dataset):
     """``length`` augmented samples drawn from ``pairs``; sample ``i`` is a deterministic function of
@@ -179,10 +177,10 @@ class CrossPoseDataset(Dataset):
         pb = pair.points_b[idx_b].astype(np.float64)
         G_a = _about(_rotation(rng, self.rotation, self.up_axis), pa.mean(0), rng.normal(0, self.translation_std, 3))
         T = pair.T_goal_from_start @ np.linalg.inv(G_a)
-        pa = _apply(G_a, pa)
+        pa = transform_points(G_a, pa)
         R_s = _rotation(rng, self.rotation, self.up_axis) if self.rotate_scene else np.eye(3)
         G_s = _about(R_s, pb.mean(0), rng.normal(0, self.translation_std, 3))
-        pa, pb = _apply(G_s, pa), _apply(G_s, pb)
+        pa, pb = transform_points(G_s, pa), transform_points(G_s, pb)
         T = G_s @ T @ np.linalg.inv(G_s)
         return {
             "points_a": torch.from_numpy(pa.astype(np.float32)),

@@ -272,15 +272,20 @@ def _read_json(path: Path, expected_format: str) -> dict:
     return spec
 
 
+def _read_header(root: Path, filename: str, fmt: str) -> tuple[dict, str, Intrinsics, tuple[int, int], str, float]:
+    """The JSON description of a demo/scene folder with its intrinsics, image shape and depth encoding."""
+    where = str(root / filename)
+    spec = _read_json(root / filename, fmt)
+    intr = parse_intrinsics(spec.get("intrinsics"), where)
+    enc, scale = parse_depth_spec(spec.get("depth"), where)
+    return spec, where, intr, (intr.height, intr.width), enc, scale
+
+
 # ----------------------------------------------------------------------------------------- demonstrations
 def load_demonstration(path: str | os.PathLike) -> Demonstration:
     """Read and validate a ``semcorr.demo/1`` directory. ``name`` is the directory name."""
     root = Path(path)
-    where = str(root / "demo.json")
-    spec = _read_json(root / "demo.json", DEMO_FORMAT)
-    intr = parse_intrinsics(spec.get("intrinsics"), where)
-    shape = (intr.height, intr.width)
-    enc, scale = parse_depth_spec(spec.get("depth"), where)
+    spec, where, intr, shape, enc, scale = _read_header(root, "demo.json", DEMO_FORMAT)
     frames_spec = spec.get("frames")
     if not isinstance(frames_spec, list) or not frames_spec:
         raise _fail(where, '"frames" must be a non-empty list of {"color": ..., "depth": ...}')
@@ -451,11 +456,7 @@ def save_demonstration(
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read and validate a ``semcorr.scene/1`` directory. Masks are optional (None when absent)."""
     root = Path(path)
-    where = str(root / "scene.json")
-    spec = _read_json(root / "scene.json", SCENE_FORMAT)
-    intr = parse_intrinsics(spec.get("intrinsics"), where)
-    shape = (intr.height, intr.width)
-    enc, scale = parse_depth_spec(spec.get("depth"), where)
+    spec, where, intr, shape, enc, scale = _read_header(root, "scene.json", SCENE_FORMAT)
     color = read_color(_resolve(root, spec.get("color"), where, "color"), shape)
     depth = read_depth(_resolve(root, spec.get("depth_file"), where, "depth_file"), enc, scale, shape, where)
     masks = spec.get("masks") or {}

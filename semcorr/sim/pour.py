@@ -25,7 +25,8 @@ import numpy as np
 import pybullet as p
 
 from semcorr.sim.assets import MugGeometry, ObjectAsset
-from semcorr.sim.world import SimWorld, matrix_to_pose, transform_points
+from semcorr.geometry import transform_points
+from semcorr.sim.world import SimWorld, matrix_to_pose
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from semcorr.sim.assets import ObjectAsset, rack_params
-from semcorr.sim.world import SimWorld, transform_points
+from semcorr.geometry import transform_points
+from semcorr.sim.world import SimWorld
 
 
 @dataclass(frozen=True)

@@ -64,12 +64,6 @@ def matrix_to_pose(T: np.ndarray) -> tuple[list[float], list[float]]:
     return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
 
 
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply (..., 4, 4) transforms ``T`` to (..., N, 3) points."""
-    points = np.asarray(points, float)
-    return points @ np.swapaxes(T[..., :3, :3], -1, -2) + T[..., None, :3, 3]
-
-
 # ------------------------------------------------------------------------------------------ camera
 @dataclass(frozen=True)
 class Camera:
@@ -144,16 +138,6 @@ class Camera:
         z = self.far * self.near / np.maximum(self.far - (self.far - self.near) * d, 1e-12)
         z[d >= 1.0 - 1e-7] = 0.0
         return z.astype(np.float32)
-
-
-def backproject(depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """(H, W, 3) camera-frame points (metres) of a z-depth image (H, W); invalid pixels give z = 0."""
-    H, W = depth.shape
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-    z = np.asarray(depth, np.float64)
-    x = (u - intrinsics.cx) / intrinsics.fx * z
-    y = (v - intrinsics.cy) / intrinsics.fy * z
-    return np.stack([x, y, z], axis=-1)
 
 
 @dataclass

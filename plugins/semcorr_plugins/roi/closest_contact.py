@@ -9,13 +9,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semcorr.contracts import RoIEstimator
+from semcorr.geometry import transform_points
 from semcorr.perception.backproject import pixels_to_mask
 from semcorr.types import ObjectCloud, RegionOfInteraction
-
-
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply (4, 4) ``T`` to (N, 3) points (metres) → (N, 3)."""
-    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def closest_approach(points_a: np.ndarray, points_b: np.ndarray, trajectory_a: np.ndarray) -> tuple[int, int, int, np.ndarray]:

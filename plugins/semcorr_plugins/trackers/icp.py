@@ -30,6 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from semcorr.contracts import Tracker
+from semcorr.geometry import transform_points
 from semcorr.perception.backproject import backproject, statistical_outlier_index
 from semcorr.types import Demonstration
 
@@ -40,9 +41,6 @@ def _inv(T: np.ndarray) -> np.ndarray:
     out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
     return out
 
-
-def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ T[:3, :3].T + T[:3, 3]
 
 
 def _orthonormalise(T: np.ndarray) -> np.ndarray:
@@ -153,7 +151,7 @@ class ICPTracker(Tracker):
 
     def _register(self, demo, t, pts, px, on_bg, model, model_pts, T_init):
         """Segment frame t around the model at ``T_init`` and register it; None if too few points."""
-        near = cKDTree(_apply(T_init, model_pts)).query(pts, k=1, distance_upper_bound=self.segment_radius)[0]
+        near = cKDTree(transform_points(T_init, model_pts)).query(pts, k=1, distance_upper_bound=self.segment_radius)[0]
         keep = np.isfinite(near) & ~on_bg
         if keep.sum() < self.min_points:
             return None
@@ -220,7 +218,7 @@ class ICPTracker(Tracker):
             model_from_t = _orthonormalise(np.asarray(fine.transformation))
             traj[t] = _inv(model_from_t)
             # points far from the registered manipulator reveal static background where it was unknown
-            d_model = cKDTree(_apply(traj[t], model_pts)).query(pts, k=1)[0]
+            d_model = cKDTree(transform_points(traj[t], model_pts)).query(pts, k=1)[0]
             far = d_model > self.background_distance
             unknown = ~np.isfinite(background[px[:, 0], px[:, 1]])
             learn = far & unknown
@@ -228,7 +226,7 @@ class ICPTracker(Tracker):
             since_key += 1
             if since_key >= self.keyframe_every or fine.fitness < self.keyframe_fitness:
                 # add only new surface, so the parts already modelled (first frame first) stay as they are
-                new_pts = _apply(model_from_t, np.asarray(source.points))
+                new_pts = transform_points(model_from_t, np.asarray(source.points))
                 fresh = cKDTree(model_pts).query(new_pts, k=1)[0] > self.new_surface_distance
                 merged = np.concatenate([model_pts, new_pts[fresh]])
                 colors = np.concatenate([np.asarray(model.colors), np.asarray(source.colors)[fresh]])
