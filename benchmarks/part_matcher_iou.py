@@ -8,7 +8,10 @@ manipulandum (B) RoI masks onto the novel first image, object masks given; repor
 IoU, precision / recall of the predicted mask, score and seconds per match, and as a reference the IoU
 of predicting the whole novel object.
 
-    OMP_NUM_THREADS=2 python benchmarks/part_matcher_iou.py --pairs 5 --out /tmp/part_matcher_iou.json
+    OMP_NUM_THREADS=1 python benchmarks/part_matcher_iou.py --pairs 10 --out /tmp/part_matcher_iou.json
+    # plain AffCorrs (no spatial context, no area prior), for comparison:
+    OMP_NUM_THREADS=1 python benchmarks/part_matcher_iou.py --pairs 10 --matchers affcorrs \
+        --matcher-kwargs '{"affcorrs": {"context_weight": 0, "area_prior": 0}}'
 
 Writes JSON (``--out``, atomically) and prints a table. Assets go to a temporary folder unless
 ``--asset-dir`` is given.

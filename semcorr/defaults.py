@@ -5,3 +5,6 @@ DEFAULT_BACKBONE = "dinov2_vits14"
 DEFAULT_MODEL = "semcorr"
 DEFAULT_ROI_ESTIMATOR = "closest_contact"
 DEFAULT_TRACKER = "ground_truth"
+#: rounds of re-estimating a novel scene's regions of interaction at the predicted pose
+#: (semcorr.inference.reestimate_regions); measured on simulated Mug-Pour, see the README
+DEFAULT_REESTIMATE = 4

@@ -140,3 +140,20 @@ def is_rigid(T: torch.Tensor, atol: float = 1e-4) -> torch.Tensor:
     last = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=T.dtype, device=T.device)
     bottom = ((T[..., 3, :] - last).abs() <= atol).all(-1)
     return ortho & proper & bottom
+
+
+def rotation_to_z(up: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """(B, 3, 3) the smallest rotation ``R`` with ``R @ up = (0, 0, 1)`` for (B, 3) directions ``up`` (any
+    length > 0). ``up`` opposite to z gets the half turn about x. Used to express clouds in an upright frame
+    (z against gravity) whose yaw is that of the input frame."""
+    u = up / up.norm(dim=-1, keepdim=True).clamp_min(eps)
+    z = torch.zeros_like(u)
+    z[..., 2] = 1.0
+    axis = torch.cross(u, z, dim=-1)
+    sin = axis.norm(dim=-1, keepdim=True)
+    cos = (u * z).sum(dim=-1, keepdim=True)
+    angle = torch.atan2(sin, cos)
+    x = torch.zeros_like(u)
+    x[..., 0] = 1.0
+    axis = torch.where(sin > eps, axis / sin.clamp_min(eps), x)
+    return roma.rotvec_to_rotmat(axis * angle)

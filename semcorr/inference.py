@@ -82,11 +82,14 @@ def predict_scene(
     feature_settings: FeatureSettings | None = None,
     feature_cache_dir: Any = None,
     cloud_options: CloudOptions | None = None,
+    up: np.ndarray | None = None,
 ) -> Prediction:
     """Predict ``T_goal_from_observed`` for ``scene`` with a trained ``CrossPoseModule``.
 
     Features are computed with ``backbone`` (None: geometry only) on the same crop rule as for the
-    demonstrations (both objects' masks), so they live in the space the model was trained on.
+    demonstrations (each object cropped around its own mask), so they live in the space the model was
+    trained on. ``up``: (3,)
+    world-up direction in the camera frame (default: the scene's table normal, as for the demonstrations).
     """
     expected = int(getattr(module, "feature_dim", 0))
     got = 0 if backbone is None else int(backbone.feature_dim)
@@ -96,21 +99,35 @@ def predict_scene(
             f"the checkpoint expects {expected}-dimensional features (trained with backbone {trained!r}) but "
             f"the scene's backbone gives {got}; use the backbone the model was trained with"
         )
-    crop = [m for m in (scene.mask_a, scene.mask_b) if m is not None]
-    roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options, crop)
-    roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options, crop)
-    T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features)
+    crop_a = [scene.mask_a] if scene.mask_a is not None else None
+    crop_b = [scene.mask_b] if scene.mask_b is not None else None
+    roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options, crop_a)
+    roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options, crop_b)
+    if up is None:
+        from semcorr.perception.segment import table_up
+
+        try:
+            up = table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
+        except ValueError as exc:
+            raise ValueError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
+    T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features, up=up)
     return Prediction(np.asarray(T, np.float64), roi_a, roi_b, regions,
-                      {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b)})
+                      {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b),
+                       "up": [float(x) for x in np.asarray(up).ravel()]})
 
 
-def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np.ndarray) -> Any:
+def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np.ndarray,
+                      up: np.ndarray | None = None, settings: Any = None) -> Any:
     """Collision-free refinement (:func:`semcorr.refine.refine_pose`) of ``prediction`` in place, with the
     full observed clouds ``points_a`` (N, 3) / ``points_b`` (M, 3) (camera frame, metres); returns the
-    :class:`~semcorr.refine.RefineResult`."""
-    from semcorr.refine import refine_pose
+    :class:`~semcorr.refine.RefineResult`. ``up``: (3,) world-up in the camera frame, an extra push
+    direction (default: ``prediction.info["up"]`` when present); ``settings``: a ``RefineSettings``."""
+    from semcorr.refine import RefineSettings, refine_pose
 
-    refined = refine_pose(prediction.T_goal_from_observed, points_a, points_b)
+    if up is None and prediction.info.get("up") is not None:
+        up = np.asarray(prediction.info["up"], np.float64)
+    refined = refine_pose(prediction.T_goal_from_observed, points_a, points_b,
+                          settings=settings if settings is not None else RefineSettings(), up=up)
     prediction.T_goal_from_observed = np.asarray(refined.T_refined, np.float64)
     return refined
 
@@ -148,3 +165,48 @@ def draw_prediction(
     if text:
         cv2.putText(dim, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
     return dim
+
+
+def reestimate_regions(
+    module: Any,
+    scene: Scene,
+    regions: NovelRegions,
+    roi_estimator: Any,
+    backbone: Backbone | None,
+    iterations: int = 1,
+    feature_cache_dir: Any = None,
+    up: np.ndarray | None = None,
+) -> tuple[Prediction, list[dict[str, Any]]]:
+    """Predict, then re-estimate the regions of interaction at the predicted pose and predict again.
+
+    The RoI of a demonstration is where the objects come within ``d_thres`` at the interaction pose (eq 1–3);
+    on a novel scene the transferred regions are only a guess of it. After each prediction the RoI
+    estimator is applied to the whole observed clouds with the predicted motion (as in the demonstration,
+    A at its observed pose and at the predicted goal), giving regions consistent with that prediction, and
+    the model predicts again from them, ``iterations`` times (0 = a single prediction). Returns the last
+    prediction and, per round, the overlap (IoU, 2-D masks) between the regions used and the re-estimated
+    ones: near 1 means the prediction reproduces its own input regions.
+    """
+    if iterations < 0:
+        raise ValueError(f"reestimate_regions: iterations must be >= 0, got {iterations}")
+    full_a = cloud_from_scene(scene, scene.mask_a, None)
+    full_b = cloud_from_scene(scene, scene.mask_b, None)
+    pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up)
+    rounds: list[dict[str, Any]] = []
+    for _ in range(iterations):
+        roi = roi_estimator.estimate(full_a, full_b, np.stack([np.eye(4), pred.T_goal_from_observed]),
+                                     scene.frame.depth.shape)
+        mask_a, mask_b = roi.mask_a & scene.mask_a, roi.mask_b & scene.mask_b
+        rounds.append({"iou_a": _iou(mask_a, pred.regions.mask_a), "iou_b": _iou(mask_b, pred.regions.mask_b),
+                       "points_a": int(mask_a.sum()), "points_b": int(mask_b.sum())})
+        if mask_a.sum() < 32 or mask_b.sum() < 32:  # the prediction left the objects apart: keep it
+            break
+        new = NovelRegions(mask_a, mask_b, regions.score_a, regions.score_b, source=f"{regions.source}+reestimated")
+        pred = predict_scene(module, scene, new, backbone, feature_cache_dir=feature_cache_dir, up=up)
+    pred.info["reestimation"] = rounds
+    return pred, rounds
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0

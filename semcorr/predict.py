@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_REESTIMATE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -51,6 +51,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement (default on)")
+    parser.add_argument("--reestimate", type=int, default=DEFAULT_REESTIMATE, metavar="N",
+                        help="rounds of re-estimating the regions at the predicted pose and predicting again "
+                             f"(default {DEFAULT_REESTIMATE}; 0 = the transferred regions only)")
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
     return parser
 
@@ -73,7 +76,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     from rich.progress import track
 
     from semcorr.geometry import transform_points
-    from semcorr.inference import draw_prediction, predict_scene, refine_prediction, transfer_regions
+    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, transfer_regions
     from semcorr.model.module import CrossPoseModule
     from semcorr.perception.io import load_demonstration, load_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -86,8 +89,10 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                          "which backbone made them (hparams.backbone); retrain with a current semcorr")
     backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
     demo = load_demonstration(ns.demo)
-    roi = process_demonstration(demo, backbone, create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres),
-                                create_tracker(ns.tracker))
+    if ns.reestimate < 0:
+        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
+    roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
+    roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
     matcher = create_part_matcher(ns.part_matcher)
     scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
     demo_features: tuple[np.ndarray, np.ndarray] | None = None
@@ -106,7 +111,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             scene = segment_scene(scene, seg_backbone, *demo_features)
             masks_from = "plane_cluster"
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
-        prediction = predict_scene(module, scene, regions, backbone)
+        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, ns.reestimate)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         refinement: dict[str, Any] | None = None
@@ -123,6 +128,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
             "regions": {"source": regions.source, "score_manipulator": regions.score_a,
                         "score_manipulandum": regions.score_b},
+            "reestimation": prediction.info.get("reestimation", []),
             "refinement": refinement,
         }
         if ns.ply:

@@ -10,15 +10,21 @@ For full (all-around) clouds pass normals, e.g. from the mesh.
 Penetration (:func:`penetration`): with ``q`` the nearest B point to a point ``p`` of A and
 ``s = (p - q) · n``, ``p`` is behind B's surface by ``depth = -s`` when ``|p - q| < contact_radius``, ``s < 0``
 and its tangential offset from ``q`` is at most ``max_lateral`` (points beside the edge of a partial cloud do
-not count); it penetrates when ``depth > tolerance``. Depths beyond ``contact_radius`` are not detected, and
-a point that went through a wall thinner than its depth is measured from the wall's other side: such contacts
-face away from A, are not used for the push direction, and the next iterations resolve them.
+not count); it penetrates when ``depth > tolerance``. Depths beyond ``contact_radius`` are not detected.
 
-Refinement (:func:`refine_pose`) translates A along the depth-weighted mean normal ``u`` of the penetrating
-contacts that face A (``(centroid_A - q) · n > 0``, i.e. A's body is on the outer side of that surface; all
-contacts when none do) by the smallest step that lifts every such contact above its tangent plane,
-``max_i depth_i / max(u · n_i, min_cos) + margin``, and repeats until no point penetrates beyond
-``tolerance`` or ``max_iterations`` is reached. Rotation is never changed.
+Refinement (:func:`refine_pose`) looks for the **shortest translation** that leaves no point penetrating.
+Candidate directions, from the penetrating contacts that face A (``(centroid_A - q) · n > 0``; all contacts
+when none do): their depth-weighted mean normal ``u``; the direction of the smallest translation lifting every
+contact above its tangent plane (``n_i · c >= depth_i``, a small QP: right for contacts on several faces,
+e.g. an inner corner); B's ``up`` direction when given; the deepest contact's normal; and the principal axes
+(± both signs) of the depth-weighted normals' second-moment matrix;
+a direction opposing ``u`` (``d · u < 0``, which would push A through B's surface) is dropped. All
+directions are searched together along their rays in ``search_step`` steps; the first step at which some
+direction is free of penetration is refined by bisection (to ``search_tol``) and ``margin`` is added. The
+whole correction never exceeds ``max_correction``: when no direction clears within it, the least
+penetrating sampled pose is taken if it reduces the depth and the search repeats from there (at most
+``max_iterations`` rounds); if it still penetrates, the result says ``resolved = False`` with the remaining
+depth. Rotation is never changed; a pose that does not penetrate is returned unchanged.
 """
 
 from __future__ import annotations
@@ -35,33 +41,46 @@ class RefineSettings:
 
     ``contact_radius``: farthest B point a penetrating A point may have (also the deepest detectable
     penetration). ``tolerance``: penetration up to this is contact, not collision. ``margin``: clearance
-    added at every push. ``max_lateral``: largest tangential offset of a penetrating point from its nearest
-    B point (None: 3 × B's median point spacing). ``min_cos``: floor of ``u · n_i`` in the step size.
-    ``normal_radius`` / ``normal_max_nn``: open3d normal estimation neighbourhood; ``camera_location``:
-    point (camera frame) estimated normals are oriented towards.
+    added to the clearing step. ``max_correction``: longest total correction (the interaction is lost
+    beyond it). ``search_step`` / ``search_tol``: ray sampling step and bisection resolution.
+    ``max_iterations``: search rounds (more than one only while no direction clears within the cap).
+    ``keep_partial``: when unresolved, keep the least penetrating pose found (False: the original pose).
+    ``max_lateral``: largest tangential offset of a penetrating point from its nearest B point (None: 3 × B's
+    median point spacing). ``normal_radius`` / ``normal_max_nn``: open3d normal estimation neighbourhood;
+    ``camera_location``: point (camera frame) estimated normals are oriented towards.
     """
 
     contact_radius: float = 0.02
     tolerance: float = 0.001
     margin: float = 0.002
-    max_iterations: int = 10
+    max_correction: float = 0.05
+    search_step: float = 0.002
+    search_tol: float = 1e-4
+    max_iterations: int = 3
+    keep_partial: bool = True
     max_lateral: float | None = None
-    min_cos: float = 0.3
     normal_radius: float = 0.01
     normal_max_nn: int = 30
     camera_location: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        for name in ("contact_radius", "normal_radius"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"RefineSettings.{name} must be > 0 metres, got {getattr(self, name)}")
+        for name in ("contact_radius", "normal_radius", "max_correction", "search_step", "search_tol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"RefineSettings.{name} must be a finite value > 0 metres, got {value}")
         for name in ("tolerance", "margin"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"RefineSettings.{name} must be >= 0 metres, got {getattr(self, name)}")
+        if self.search_step > self.max_correction:
+            raise ValueError(f"RefineSettings.search_step ({self.search_step} m) must not exceed max_correction "
+                             f"({self.max_correction} m); lower search_step")
+        if self.search_tol > self.search_step:
+            raise ValueError(f"RefineSettings.search_tol ({self.search_tol} m) must not exceed search_step "
+                             f"({self.search_step} m)")
         if self.max_iterations < 1:
             raise ValueError(f"RefineSettings.max_iterations must be >= 1, got {self.max_iterations}")
-        if not 0 < self.min_cos <= 1:
-            raise ValueError(f"RefineSettings.min_cos must be in (0, 1], got {self.min_cos}")
+        if self.max_lateral is not None and not self.max_lateral > 0:
+            raise ValueError(f"RefineSettings.max_lateral must be > 0 metres or None (auto), got {self.max_lateral}")
 
 
 @dataclass
@@ -83,8 +102,10 @@ class Penetration:
 @dataclass
 class RefineResult:
     """``T_refined`` (4, 4) = translation(``correction``) @ ``T_pred``; ``correction`` (3,) metres, camera
-    frame; max penetration depth before / after (metres); ``iterations`` pushes made; ``applied``: the pose
-    was changed; ``converged``: no point penetrates beyond the tolerance afterwards."""
+    frame, ``|correction| <= max_correction``; max penetration depth before / after (metres); ``iterations``
+    search rounds that moved A; ``applied``: the pose was changed; ``resolved``: no point penetrates beyond
+    the tolerance afterwards; ``direction``: the candidate of the last move (``"mean_normal"``,
+    ``"tangent_planes"``, ``"up"``, ``"deepest_normal"``, ``"principal{k}{+|-}"``; ``""`` when not moved)."""
 
     T_refined: np.ndarray
     correction: np.ndarray
@@ -92,17 +113,33 @@ class RefineResult:
     penetration_after: float
     iterations: int
     applied: bool
-    converged: bool
+    resolved: bool
     n_penetrating_before: int
     n_penetrating_after: int
+    direction: str = ""
+    max_correction: float = float("nan")
+
+    @property
+    def converged(self) -> bool:
+        """Alias of ``resolved`` (older name)."""
+        return self.resolved
+
+    @property
+    def distance(self) -> float:
+        """|correction| (metres)."""
+        return float(np.linalg.norm(self.correction))
 
     def to_json(self) -> dict:
         """The correction as a JSON-ready record (metres), as written into prediction files."""
         return {
-            "applied": bool(self.applied), "correction_m": [float(x) for x in self.correction],
+            "applied": bool(self.applied), "resolved": bool(self.resolved),
+            "correction_m": [float(x) for x in self.correction], "correction_distance_m": self.distance,
+            "max_correction_m": float(self.max_correction), "direction": self.direction,
             "penetration_before_m": float(self.penetration_before),
             "penetration_after_m": float(self.penetration_after), "iterations": int(self.iterations),
-            "converged": bool(self.converged),
+            "n_penetrating_before": int(self.n_penetrating_before),
+            "n_penetrating_after": int(self.n_penetrating_after),
+            "converged": bool(self.resolved),  # older name of "resolved", kept for readers of old files
         }
 
 
@@ -127,6 +164,14 @@ def _transform(T, what: str = "T_pred") -> np.ndarray:
             and np.allclose(T[3], [0, 0, 0, 1])):
         raise ValueError(f"{what} is not rigid (rotation not orthonormal with det 1, or last row not [0, 0, 0, 1])")
     return T
+
+
+def _direction(v, what: str) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    norm = float(np.linalg.norm(v)) if v.shape == (3,) and np.isfinite(v).all() else 0.0
+    if norm < 1e-9:
+        raise ValueError(f"{what} must be a finite nonzero (3,) direction in the camera frame, got {v.tolist()}")
+    return v / norm
 
 
 def estimate_normals(points_b: np.ndarray, settings: RefineSettings = RefineSettings()) -> np.ndarray:
@@ -162,16 +207,7 @@ def median_spacing(points: np.ndarray) -> float:
     return float(np.median(d[:, 1]))
 
 
-def penetration(points_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
-                settings: RefineSettings = RefineSettings(), tree: cKDTree | None = None,
-                max_lateral: float | None = None) -> Penetration:
-    """How far each of ``points_a`` (N, 3) lies inside B given by ``points_b`` (M, 3) and unit outward
-    ``normals_b`` (M, 3) (camera frame, metres); see the module docstring for the test."""
-    points_a, points_b = _points(points_a, "points_a", allow_empty=True), _points(points_b, "points_b")
-    normals_b = _unit_normals(normals_b, len(points_b))
-    tree = tree if tree is not None else cKDTree(points_b)
-    if max_lateral is None:
-        max_lateral = settings.max_lateral if settings.max_lateral is not None else 3.0 * median_spacing(points_b)
+def _penetration(points_a, points_b, normals_b, tree, settings: RefineSettings, max_lateral: float) -> Penetration:
     dist, idx = tree.query(points_a, k=1, distance_upper_bound=settings.contact_radius)
     near = np.isfinite(dist)
     idx = np.where(near, idx, 0)
@@ -183,45 +219,172 @@ def penetration(points_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarra
     return Penetration(depth, depth > settings.tolerance, q, n)
 
 
-def refine_pose(T_pred, points_a_start, points_b, normals_b=None, settings: RefineSettings = RefineSettings()
-                ) -> RefineResult:
+def penetration(points_a: np.ndarray, points_b: np.ndarray, normals_b: np.ndarray,
+                settings: RefineSettings = RefineSettings(), tree: cKDTree | None = None,
+                max_lateral: float | None = None) -> Penetration:
+    """How far each of ``points_a`` (N, 3) lies inside B given by ``points_b`` (M, 3) and unit outward
+    ``normals_b`` (M, 3) (camera frame, metres); see the module docstring for the test."""
+    points_a, points_b = _points(points_a, "points_a", allow_empty=True), _points(points_b, "points_b")
+    normals_b = _unit_normals(normals_b, len(points_b))
+    tree = tree if tree is not None else cKDTree(points_b)
+    if max_lateral is None:
+        max_lateral = settings.max_lateral if settings.max_lateral is not None else 3.0 * median_spacing(points_b)
+    return _penetration(points_a, points_b, normals_b, tree, settings, max_lateral)
+
+
+def candidate_directions(pen: Penetration, centroid_a: np.ndarray, up: np.ndarray | None = None
+                         ) -> list[tuple[str, np.ndarray]]:
+    """(name, unit (3,) direction) candidates to push A out of B from its penetrating contacts ``pen``
+    (see the module docstring); ``centroid_a`` (3,) A's centroid, ``up`` (3,) unit or None. Camera frame."""
+    sel = pen.penetrating
+    facing = sel & (np.einsum("ij,ij->i", centroid_a - pen.contact, pen.normal) > 0)
+    if facing.any():
+        sel = facing
+    w, n = pen.depth[sel], pen.normal[sel]
+    u = (w[:, None] * n).sum(axis=0)
+    if np.linalg.norm(u) < 1e-6 * max(float(w.sum()), 1e-12):  # opposing normals cancel: away from the contacts
+        u = centroid_a - pen.contact[sel].mean(axis=0)
+    if np.linalg.norm(u) < 1e-12:
+        u = n[np.argmax(w)]
+    u_hat = u / np.linalg.norm(u)
+    raw = [("mean_normal", u_hat)]
+    c = _tangent_plane_lift(n, w)
+    if c is not None:
+        raw.append(("tangent_planes", c))
+    if up is not None:
+        raw.append(("up", up))
+    raw.append(("deepest_normal", n[np.argmax(w)]))
+    _, vecs = np.linalg.eigh((w[:, None, None] * n[:, :, None] * n[:, None, :]).sum(axis=0))
+    for k in range(3):
+        e = vecs[:, 2 - k]  # largest eigenvalue first
+        raw += [(f"principal{k}+", e), (f"principal{k}-", -e)]
+    out: list[tuple[str, np.ndarray]] = []
+    for name, d in raw:
+        d = d / max(np.linalg.norm(d), 1e-12)
+        if d @ u_hat < -1e-6 or any(d @ e > 0.999 for _, e in out):  # into B, or a duplicate
+            continue
+        out.append((name, d))
+    return out
+
+
+def _tangent_plane_lift(normals: np.ndarray, depths: np.ndarray, bin_size: float = 0.1) -> np.ndarray | None:
+    """(3,) smallest translation ``c`` with ``n_i · c >= depth_i`` for every contact (lifts each penetrating
+    point above its tangent plane; a 3-variable QP by SLSQP on the deepest contact per normal bin of
+    ``bin_size``), or None when infeasible (e.g. opposing walls) or degenerate. Metres, camera frame."""
+    from scipy.optimize import minimize
+
+    keys = np.round(normals / bin_size).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    deepest = np.full(inverse.max() + 1, -1.0)
+    np.maximum.at(deepest, inverse, depths)
+    pick = np.flatnonzero(depths == deepest[inverse])
+    N, d = normals[pick], depths[pick]
+    x0 = N[np.argmax(d)] * d.max()
+    res = minimize(lambda c: c @ c, x0, jac=lambda c: 2 * c, method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": lambda c: N @ c - d, "jac": lambda c: N}],
+                   options={"maxiter": 100, "ftol": 1e-12})
+    c = np.asarray(res.x, dtype=np.float64)
+    if not (res.success and np.isfinite(c).all() and np.linalg.norm(c) > 1e-9
+            and (N @ c - d).min() > -1e-3 * max(d.max(), 1e-9)):
+        return None
+    return c
+
+
+def _reach(c: np.ndarray, d: np.ndarray, cap: float) -> float:
+    """Largest t >= 0 with |c + t d| <= cap (d unit)."""
+    b = float(c @ d)
+    disc = b * b - float(c @ c) + cap * cap
+    return max(0.0, -b + np.sqrt(max(disc, 0.0)))
+
+
+def refine_pose(T_pred, points_a_start, points_b, normals_b=None, settings: RefineSettings = RefineSettings(),
+                up=None) -> RefineResult:
     """Remove interpenetration of the manipulator A at its predicted pose with the manipulandum B by the
-    smallest translation along the contact normals (see the module docstring).
+    shortest translation within ``settings.max_correction`` (see the module docstring).
 
     ``T_pred`` (4, 4) moves A's observed points ``points_a_start`` (N, 3) to the predicted goal (camera frame,
     metres; the full object cloud or its RoI). ``points_b`` (M, 3): B in the camera frame; ``normals_b``
-    (M, 3) its outward normals (None: :func:`estimate_normals`). A pose without penetration beyond
-    ``tolerance`` is returned unchanged (``applied`` False, zero correction).
+    (M, 3) its outward normals (None: :func:`estimate_normals`). ``up`` (3,): B's up direction (against
+    gravity) in the camera frame, an extra candidate direction (None: unknown). A pose without penetration
+    beyond ``tolerance`` is returned unchanged (``applied`` False, zero correction).
     """
     T_pred = _transform(T_pred)
     a_start = _points(points_a_start, "points_a_start")
     pts_b = _points(points_b, "points_b")
+    up = None if up is None else _direction(up, "up")
     nrm_b = estimate_normals(pts_b, settings) if normals_b is None else _unit_normals(normals_b, len(pts_b))
     tree = cKDTree(pts_b)
     max_lateral = settings.max_lateral if settings.max_lateral is not None else 3.0 * median_spacing(pts_b)
     a = a_start @ T_pred[:3, :3].T + T_pred[:3, 3]
-    first = pen = penetration(a, pts_b, nrm_b, settings, tree, max_lateral)
-    correction = np.zeros(3)
-    iterations = 0
+    centroid = a.mean(axis=0)
+    cap = settings.max_correction
+    # a point d0 from B can be in contact after a shift c only if d0 - |c| < contact_radius: keep A sorted by
+    # d0 and test the prefix that can be (exact, and far cheaper for short shifts)
+    d0, _ = tree.query(a, k=1, distance_upper_bound=cap + settings.contact_radius)
+    order = np.argsort(d0)
+    a, d0 = a[order], d0[order]
+
+    def measure(c: np.ndarray) -> tuple[Penetration, tuple[float, float]]:
+        n = int(np.searchsorted(d0, settings.contact_radius + float(np.linalg.norm(c)) + 1e-9, side="right"))
+        pen = _penetration(a[:n] + c, pts_b, nrm_b, tree, settings, max_lateral)
+        return pen, (pen.max_depth, float(pen.depth.sum()))
+
+    pen, score = measure(np.zeros(3))
+    first_depth, first_count = score[0], int(pen.penetrating.sum())
+    if first_count == 0:
+        return RefineResult(T_pred.copy(), np.zeros(3), first_depth, first_depth, 0, False, True, 0, 0,
+                            max_correction=cap)
+    correction, iterations, direction = np.zeros(3), 0, ""
     while pen.penetrating.any() and iterations < settings.max_iterations:
-        sel = pen.penetrating
-        centroid = (a + correction).mean(axis=0)
-        facing = sel & (np.einsum("ij,ij->i", centroid - pen.contact, pen.normal) > 0)
-        if facing.any():
-            sel = facing
-        u = (pen.depth[sel, None] * pen.normal[sel]).sum(axis=0)
-        if np.linalg.norm(u) < 1e-9:  # opposing normals cancel: push away from the contacts
-            u = centroid - pen.contact[sel].mean(axis=0)
-        u /= max(np.linalg.norm(u), 1e-12)
-        cos = np.maximum(pen.normal[sel] @ u, settings.min_cos)
-        step = float((pen.depth[sel] / cos).max()) + settings.margin
-        correction = correction + step * u
+        cands = [(name, d, _reach(correction, d, cap))
+                 for name, d in candidate_directions(pen, centroid + correction, up)]
+        best_partial = (score, correction, "")
+        cleared = None
+        t_prev, t = 0.0, 0.0
+        while cleared is None and cands:
+            t_prev, t = t, t + settings.search_step
+            alive = []
+            for name, d, reach in cands:
+                tt = min(t, reach)
+                p, sample_score = measure(correction + tt * d)
+                if not p.penetrating.any():
+                    cleared = cleared or []
+                    cleared.append((name, d, min(t_prev, reach), tt, reach))
+                elif tt < reach:
+                    alive.append((name, d, reach))
+                if sample_score < best_partial[0]:
+                    best_partial = (sample_score, correction + tt * d, name)
+            cands = alive
         iterations += 1
-        pen = penetration(a + correction, pts_b, nrm_b, settings, tree, max_lateral)
-    if iterations == 0:
-        return RefineResult(T_pred.copy(), correction, first.max_depth, first.max_depth, 0, False, True,
-                            int(first.penetrating.sum()), int(first.penetrating.sum()))
+        if cleared is not None:
+            steps = []
+            for name, d, lo, hi, reach in cleared:  # bisection: lo penetrates, hi is clear
+                while hi - lo > settings.search_tol:
+                    mid = 0.5 * (lo + hi)
+                    if measure(correction + mid * d)[0].penetrating.any():
+                        lo = mid
+                    else:
+                        hi = mid
+                step = min(hi + settings.margin, reach)
+                if measure(correction + step * d)[0].penetrating.any():
+                    step = hi
+                steps.append((step, name, d))
+            step, direction, d = min(steps, key=lambda item: item[0])
+            correction = correction + step * d
+            pen, score = measure(correction)
+            break
+        if not best_partial[2] or not best_partial[0] < score:  # no sampled pose penetrates less: stop
+            iterations -= 1
+            break
+        score, correction, direction = best_partial
+        pen, _ = measure(correction)
+    resolved = not pen.penetrating.any()
+    if not resolved and not settings.keep_partial:
+        correction, iterations, direction = np.zeros(3), 0, ""
+        pen, score = measure(correction)
+    applied = bool(np.any(correction != 0))
     T_refined = T_pred.copy()
     T_refined[:3, 3] += correction
-    return RefineResult(T_refined, correction, first.max_depth, pen.max_depth, iterations, True,
-                        not pen.penetrating.any(), int(first.penetrating.sum()), int(pen.penetrating.sum()))
+    return RefineResult(T_refined, correction, first_depth, pen.max_depth, iterations, applied, resolved,
+                        first_count, int(pen.penetrating.sum()), direction, cap)

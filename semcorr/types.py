@@ -105,7 +105,8 @@ class RegionOfInteraction:
     ``T_goal_from_start``: (4, 4) rigid transform in the camera frame that moves the manipulator from its
     first-frame pose to its interaction pose. ``mask_a``/``mask_b``: (H, W) bool 2-D RoI masks in the
     first frame. ``interaction_frame``: index of the frame of closest approach (eq 2).
-    ``closest_pair``: (2, 3) the closest points (A at the interaction pose, B), metres.
+    ``closest_pair``: (2, 3) the closest points (A at the interaction pose, B), metres. ``up``: (3,) unit
+    world-up direction in the camera frame (the table normal), or None when unknown.
     """
 
     a: ObjectCloud
@@ -116,6 +117,7 @@ class RegionOfInteraction:
     interaction_frame: int
     closest_pair: np.ndarray
     d_thres: float
+    up: np.ndarray | None = None
 
 
 @dataclass

@@ -82,3 +82,30 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 0}
     record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
     assert record["config"]["novel_roi"] == "matcher" and len(record["per_pair"]) == 2
+
+
+@pytest.mark.slow
+def test_parallel_jobs_write_the_same_runs(tmp_path):
+    """--jobs 2 trains the runs in two worker processes; each writes its own resumable record with the
+    same training pairs and test pairs as a sequential run would, plus per-pair pose diagnostics."""
+    out = tmp_path / "bench"
+    args = ["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--novel-roi", "oracle",
+            "--methods", "semcorr,taxpose", "--jobs", "2", "--out", str(out)]
+    assert main(args) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["runs"] == {"trained": 2, "resumed": 0}
+    for method in ("semcorr", "taxpose"):
+        record = json.loads((out / "runs" / method / "shots1" / "seed0.json").read_text())
+        assert record["train_pairs"] == [0] or len(record["train_pairs"]) == 1
+        assert len(record["details"]) == 2
+        for d in record["details"]:
+            assert d["rot_err_deg"] >= 0 and d["trans_err_mm"] >= 0 and 0 <= d["success"] <= 1
+            assert "reestimation" in d and "refine_mm" in d
+    assert main(args) == 0  # resumed from the workers' records
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 0, "resumed": 2}
+
+
+def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
+    for flag in (["--jobs", "0"], ["--reestimate", "-1"]):
+        assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
+        assert flag[0] in capsys.readouterr().err

@@ -158,3 +158,14 @@ def test_errors_and_random_rotations():
     torch.testing.assert_close(geo.translation_error(T1, T2), torch.full((3,), 0.005, dtype=torch.float64))
     yaw = geo.random_yaw(50, axis=(0.0, 0.0, 1.0), generator=g, dtype=torch.float64)
     torch.testing.assert_close(yaw @ torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(50, 3))
+
+
+def test_rotation_to_z_maps_up_onto_z_including_degenerate_directions():
+    up = torch.tensor([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.3, -0.8, -0.5], [0.0, 0.0, 2.0]],
+                      dtype=torch.float64)
+    R = geo.rotation_to_z(up)
+    z = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    torch.testing.assert_close((R @ (up / up.norm(dim=1, keepdim=True)).unsqueeze(-1)).squeeze(-1), z.expand(5, 3))
+    torch.testing.assert_close(R.transpose(1, 2) @ R, torch.eye(3, dtype=torch.float64).expand(5, 3, 3))
+    assert torch.allclose(torch.linalg.det(R), torch.ones(5, dtype=torch.float64))
+    torch.testing.assert_close(R[1], torch.eye(3, dtype=torch.float64))  # already upright: no turn

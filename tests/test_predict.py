@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from semcorr.cli import main
 
@@ -106,3 +107,33 @@ def test_fit_on_a_demonstration_directory_with_the_plugin_shorthand(trained, tmp
     module = CrossPoseModule.load_from_checkpoint(next(run.rglob("*.ckpt")), map_location="cpu")
     assert module.hparams.backbone == "tiny_test" and module.feature_dim == 16
     assert list((tmp_path / "features").rglob("*")), "features were not cached"
+
+
+def test_reestimate_regions_rounds_and_bad_input(tmp_path):
+    """Re-estimation runs the requested rounds (fewer only when the prediction leaves the objects apart),
+    each re-estimated region lies inside its object, the overlaps are IoUs, and the last prediction is
+    made from the re-estimated regions."""
+    from semcorr.bench.oneshot import oracle_regions
+    from semcorr.inference import reestimate_regions
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.registry import create_roi_estimator
+    from semcorr.sim import generate_mugs, make_pour_scene
+    from semcorr.sim.demos import DemoConfig
+
+    mugs = generate_mugs("test", 2, 0, tmp_path / "assets", decompose=False)
+    scene = make_pour_scene(mugs[0], mugs[1], seed=3, config=DemoConfig(render_trajectory=False))
+    estimator = create_roi_estimator("closest_contact", d_thres=0.03)
+    regions = oracle_regions(scene, estimator)
+    torch.manual_seed(0)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=0)
+    pred0, rounds0 = reestimate_regions(module, scene, regions, estimator, None, iterations=0)
+    assert rounds0 == [] and pred0.regions is regions
+    pred, rounds = reestimate_regions(module, scene, regions, estimator, None, iterations=2)
+    assert 1 <= len(rounds) <= 2 and pred.info["reestimation"] == rounds
+    for r in rounds:
+        assert 0.0 <= r["iou_a"] <= 1.0 and 0.0 <= r["iou_b"] <= 1.0
+    if len(rounds) == 2 or rounds[-1]["points_a"] >= 32 <= rounds[-1]["points_b"]:
+        assert pred.regions.source.endswith("+reestimated")
+        assert not (pred.regions.mask_a & ~scene.mask_a).any() and not (pred.regions.mask_b & ~scene.mask_b).any()
+    with pytest.raises(ValueError, match="iterations must be >= 0"):
+        reestimate_regions(module, scene, regions, estimator, None, iterations=-1)

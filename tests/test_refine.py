@@ -1,4 +1,4 @@
-"""Collision-free pose refinement: penetration detection and the minimal push-out translation."""
+"""Collision-free pose refinement: penetration detection, the shortest push-out translation and its cap."""
 
 from __future__ import annotations
 
@@ -94,6 +94,66 @@ def test_box_edge_contact_is_resolved():
     assert np.linalg.norm(res.correction) <= 2 * (0.006 + RefineSettings().margin)
 
 
+def inner_corner(n: int = 61):
+    """An L-shaped B seen from its open side: floor top z = 0 (x in [0, 0.1]) with normal +z and wall face
+    x = 0 (z in [0, 0.1]) with normal +x; B fills x < 0 or z < 0."""
+    g, y = np.meshgrid(np.linspace(0, 0.1, n), np.linspace(-0.05, 0.05, n))
+    floor = np.stack([g.ravel(), y.ravel(), np.zeros(g.size)], axis=1)
+    wall = np.stack([np.zeros(g.size), y.ravel(), g.ravel()], axis=1)
+    normals = np.vstack([np.tile([0.0, 0.0, 1.0], (g.size, 1)), np.tile([1.0, 0.0, 0.0], (g.size, 1))])
+    return np.vstack([floor, wall]), normals
+
+
+def test_inner_corner_needs_the_combined_direction():
+    """A sphere pushed 3 mm into the wall and 8 mm into the floor of an inner corner: neither face normal alone
+    clears it and the depth-weighted mean normal (mostly +z) needs ≈ 2 cm; the shortest exit is the constructed
+    push reversed, (3, 0, 8) mm (8.5 mm, less the tolerance, plus the margin)."""
+    b, n = inner_corner()
+    a = sphere(2000, 0.02, [0.02 - 0.003, 0, 0.02 - 0.008])
+    settings = RefineSettings()
+    res = refine_pose(np.eye(4), a, b, n, settings)
+    assert res.applied and res.resolved and res.iterations == 1
+    moved = a + res.correction
+    assert moved[:, 0].min() >= -settings.tolerance and moved[:, 2].min() >= -settings.tolerance  # out of both
+    constructed = np.array([0.003, 0.0, 0.008])
+    assert res.correction @ constructed / (np.linalg.norm(res.correction) * np.linalg.norm(constructed)) > 0.995
+    length = np.linalg.norm(constructed)
+    assert length - settings.tolerance <= res.distance <= length + settings.margin + 5e-4
+
+
+def test_correction_is_capped_and_reported_unresolved():
+    """1.5 cm behind a wide plane needs ≈ 1.6 cm; with an 8 mm cap A moves at most 8 mm (least penetrating pose
+    within the cap, or the original pose with keep_partial=False) and the result says unresolved."""
+    a = sphere(1500, 0.03, [0, 0, 0.8 - 0.03 + 0.015])
+    capped = RefineSettings(max_correction=0.008)
+    res = refine_pose(np.eye(4), a, plane_patch(), None, capped)
+    assert not res.resolved and res.applied
+    assert res.distance <= capped.max_correction + 1e-9 and res.distance > 0.5 * capped.max_correction
+    assert res.penetration_before == pytest.approx(0.015, abs=5e-4)
+    assert res.penetration_after == pytest.approx(0.015 - res.distance, abs=1e-3) and res.n_penetrating_after > 0
+    record = res.to_json()
+    assert record["resolved"] is False and record["max_correction_m"] == 0.008
+    assert record["penetration_after_m"] > 0 and record["correction_distance_m"] == pytest.approx(res.distance)
+    kept = refine_pose(np.eye(4), a, plane_patch(), None, RefineSettings(max_correction=0.008, keep_partial=False))
+    assert not kept.resolved and not kept.applied and np.array_equal(kept.T_refined, np.eye(4))
+    assert kept.penetration_after == pytest.approx(kept.penetration_before)
+    free = refine_pose(np.eye(4), a, plane_patch())  # the default cap (5 cm) clears it
+    default = RefineSettings()
+    assert free.resolved and 0.015 - default.tolerance <= free.distance <= 0.015 + default.margin + 5e-4
+
+
+def test_up_direction_is_a_candidate():
+    """A sphere in an inner corner pushed 8 mm into the floor only (1 mm off the wall): with up = +z the
+    shortest exit is straight up; a wrong up (into B) is dropped, never followed."""
+    b, n = inner_corner()
+    a = sphere(2000, 0.02, [0.021, 0, 0.012])
+    res = refine_pose(np.eye(4), a, b, n, up=[0, 0, 2.0])
+    assert res.resolved and res.correction @ [0, 0, 1] / res.distance > 0.99
+    assert res.distance <= 0.008 + RefineSettings().margin + 5e-4
+    down = refine_pose(np.eye(4), a, b, n, up=[0, 0, -1.0])
+    assert down.resolved and down.correction[2] > 0
+
+
 @pytest.fixture(scope="module")
 def mug_cloud(tmp_path_factory):
     import trimesh
@@ -177,6 +237,21 @@ def test_bad_inputs_raise_clear_errors():
         RefineSettings(contact_radius=0.0)
     with pytest.raises(ValueError, match="max_iterations"):
         RefineSettings(max_iterations=0)
+    with pytest.raises(ValueError, match="up must be a finite nonzero"):
+        refine_pose(np.eye(4), a, b, up=[0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="up must be"):
+        refine_pose(np.eye(4), a, b, up=[0.0, 1.0])
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"max_correction": 0.0}, "max_correction"), ({"max_correction": float("nan")}, "max_correction"),
+    ({"max_correction": -0.01}, "max_correction"), ({"search_step": 0.0}, "search_step"),
+    ({"search_step": 0.06}, "search_step"), ({"search_tol": 0.003}, "search_tol"),
+    ({"max_lateral": 0.0}, "max_lateral"), ({"margin": -0.001}, "margin"), ({"tolerance": -1e-3}, "tolerance"),
+])
+def test_bad_settings_raise(kwargs, field):
+    with pytest.raises(ValueError, match=f"RefineSettings.{field}"):
+        RefineSettings(**kwargs)
 
 
 @pytest.mark.slow  # pybullet scenes (≈ 3 s)

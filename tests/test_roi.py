@@ -87,7 +87,13 @@ def test_process_demonstration_end_to_end(synthetic, tmp_path):
     # the RoI of A lies on A's first-frame mask and the RoI of B on B's
     assert synthetic.mask_a[roi.a.pixels[:, 0], roi.a.pixels[:, 1]].all()
     assert synthetic.mask_b[roi.b.pixels[:, 0], roi.b.pixels[:, 1]].all()
-    assert len(list((tmp_path / "f").glob("*.npy"))) == 1
+    assert len(list((tmp_path / "f").glob("*.npy"))) == 2  # one feature map per object crop
+    # processing again reads both maps from the cache: same features, no new files
+    again = process_demonstration(synthetic, backbone, est, create_tracker("ground_truth"),
+                                  feature_cache_dir=tmp_path / "f", feature_settings=FeatureSettings(image_size=64))
+    np.testing.assert_array_equal(again.a.features, roi.a.features)
+    assert len(list((tmp_path / "f").glob("*.npy"))) == 2
+    assert roi.up is not None and abs(np.linalg.norm(roi.up) - 1) < 1e-6
     geo = process_demonstration(synthetic, None, est, create_tracker("ground_truth"), feature_cache_dir=False)
     assert geo.a.features.shape == (len(geo.a), 0)
     np.testing.assert_array_equal(geo.a.points, roi.a.points)

@@ -56,6 +56,30 @@ def test_fit_table_plane_orientation():
     assert np.array([0, 0, 0.9]) @ plane[:3] + plane[3] == pytest.approx(0.1, abs=1e-3)
 
 
+def test_table_up_matches_the_simulated_world_up(scenes):
+    """The table normal seen by the camera is the world's +z expressed in the camera frame (within 1°)."""
+    from semcorr.perception.segment import table_up
+
+    for scene in scenes:
+        up = table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
+        T_wc = np.asarray(scene.meta["T_world_from_camera"])
+        truth = T_wc[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        assert np.degrees(np.arccos(np.clip(up @ truth, -1, 1))) < 1.0
+
+
+def test_table_up_rejects_a_plane_above_the_objects():
+    from semcorr.perception.segment import table_up
+
+    frame, intr, masks = _synthetic_frame()
+    up = table_up(frame, intr, masks)
+    np.testing.assert_allclose(up, [0, 0, -1], atol=1e-3)
+    # "objects" behind the plane (farther than the table) cannot stand on it
+    depth = frame.depth.copy()
+    depth[masks[0]] = 1.05
+    with pytest.raises(ValueError, match="not below the objects"):
+        table_up(RGBDFrame(frame.color, depth), intr, masks)
+
+
 def test_plane_cluster_synthetic_boxes():
     frame, intr, gt = _synthetic_frame(objects=((-0.12, 0.0), (0.12, 0.05)))
     masks = plane_cluster(frame, intr, SegmentSettings(min_cluster_points=50, cluster_eps=0.02))

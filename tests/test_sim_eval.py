@@ -167,3 +167,25 @@ def test_rack_oracle_hangs_every_mug(assets):
                                         Rotation.random(random_state=k).as_matrix()), np.eye(4)).success
             for k in range(5)]
     assert np.mean(rand) <= 0.2, rand
+
+
+@pytest.mark.parametrize("approach", ["away_from_handle", "toward_manipulator"])
+def test_pour_approach_side(assets, approach):
+    """The demonstrated pour comes from the side of B opposite its handle (a semantic part), or, with
+    ``toward_manipulator``, from the side facing A's initial position."""
+    from semcorr.sim.demos import DemoConfig, _sample_layout
+
+    a, b = assets["train"]
+    cfg = DemoConfig(pour_approach=approach)
+    for seed in range(4):
+        layout = _sample_layout("pour", a, b, np.random.default_rng(seed), cfg)
+        T_b_from_goal = np.linalg.inv(layout.T_b) @ layout.T_goal
+        body = T_b_from_goal[:2, 3]  # A's origin (its base) at the goal, in B's frame
+        if approach == "away_from_handle":
+            want = -np.asarray(b.geometry.handle_center[:2])
+        else:
+            want = (np.linalg.inv(layout.T_b) @ np.r_[layout.T_a[:3, 3], 1.0])[:2]
+        cos = body @ want / (np.linalg.norm(body) * np.linalg.norm(want))
+        assert cos > np.cos(np.radians(5)), f"seed {seed}: A's body is {np.degrees(np.arccos(cos)):.1f}° off"
+    with pytest.raises(ValueError, match="pour_approach"):
+        _sample_layout("pour", a, b, np.random.default_rng(0), DemoConfig(pour_approach="sideways"))

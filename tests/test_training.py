@@ -77,12 +77,14 @@ def test_datamodule_feature_dim_and_add_pairs(tmp_path):
         _ = CrossPoseDataModule().feature_dim
 
 
-@pytest.mark.parametrize("rotation", ["arbitrary", "upright"])
-def test_augmentation_keeps_the_interaction(rotation):
+@pytest.mark.parametrize("rotation,scene_rotation", [("arbitrary", "none"), ("upright", "none"),
+                                                     ("upright", "upright"), ("arbitrary", "arbitrary")])
+def test_augmentation_keeps_the_interaction(rotation, scene_rotation):
     """Every sample is a rigid re-posing of the pair: the ground truth still puts A where it was relative
     to B; points are resampled (with replacement when the object is smaller than num_points)."""
     pair = make_synthetic_pair(seed=6, feature_dim=4, n_points=40)
-    dm = CrossPoseDataModule(num_points=64, batch_size=4, steps=5, val_transforms=3, rotation=rotation, seed=1)
+    dm = CrossPoseDataModule(num_points=64, batch_size=4, steps=5, val_transforms=3, rotation=rotation, seed=1,
+                             scene_rotation=scene_rotation)
     dm.add_pairs([pair])
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
@@ -99,7 +101,13 @@ def test_augmentation_keeps_the_interaction(rotation):
         np.testing.assert_array_equal(batch["feats_a"][i].numpy(), pair.feats_a[ia])
         starts.append(batch["points_a"][i].mean(0))
     assert torch.stack(starts).std(0).max() > 0.01  # poses differ between samples
-    if rotation == "upright":  # A only turns about the up axis (camera -y): its y extent is preserved
+    up = batch["up"].double().numpy()
+    if scene_rotation != "arbitrary":  # yaws keep the up direction (camera -y by default)
+        np.testing.assert_allclose(up, np.tile([0, -1.0, 0], (4, 1)), atol=1e-6)
+    else:
+        assert np.abs(up - [0, -1.0, 0]).max() > 1e-2
+    np.testing.assert_allclose(np.linalg.norm(up, axis=1), 1.0, atol=1e-5)
+    if rotation == "upright" and scene_rotation == "none":  # A only turns about the up axis (camera -y)
         # T_new = T_gt G^-1 with G the augmentation: G^-1 = T_gt^-1 T_new must fix the up axis
         G_inv = np.linalg.inv(pair.T_goal_from_start[:3, :3]) @ batch["T_goal_from_start"][0, :3, :3].double().numpy()
         np.testing.assert_allclose(G_inv @ np.array([0, -1.0, 0]), [0, -1.0, 0], atol=1e-5)
@@ -190,13 +198,15 @@ def overfit_run(tmp_path, steps: int = 150, seed: int = 4, lr: float = 1e-3) -> 
     from semcorr.model.module import CrossPoseModule
 
     L.seed_everything(0, verbose=False)
-    dm = CrossPoseDataModule(num_points=128, batch_size=8, steps=steps, val_transforms=32, rotation="arbitrary", seed=0)
+    dm = CrossPoseDataModule(num_points=128, batch_size=8, steps=steps, val_transforms=32, rotation="arbitrary", seed=0,
+                             scene_rotation="none")
     dm.add_pairs([make_synthetic_pair(seed=seed, feature_dim=16, n_points=512)])
     module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 64, "ff_dim": 128}, feature_dim=dm.feature_dim, lr=lr)
     _trainer(tmp_path, max_steps=steps, limit_val_batches=0, num_sanity_val_steps=0).fit(module, dm)
     rot, trans = [], []
     for batch in dm.val_dataloader():
-        T = module.predict_transform(batch["points_a"], batch["feats_a"], batch["points_b"], batch["feats_b"])
+        T = module.predict_transform(batch["points_a"], batch["feats_a"], batch["points_b"], batch["feats_b"],
+                                     up=batch["up"])
         r, t = module.pose_errors(T, batch["T_goal_from_start"].double(), batch["points_a"].double())
         rot.append(r.numpy())
         trans.append(t.numpy())

@@ -28,8 +28,12 @@ import numpy as np
 
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score,
                                    rack_score)
-from semcorr.defaults import DEFAULT_BACKBONE
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_REESTIMATE
 from semcorr.paths import atomic_write_bytes, atomic_write_text
+
+
+#: bumped when a change makes earlier per-seed results stale (resuming never mixes them in)
+BENCH_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -100,22 +104,25 @@ class BenchConfig:
     profile: Profile = field(default_factory=Profile)
     quick: bool = False
     refine: bool = True
+    reestimate: int = DEFAULT_REESTIMATE
     novel_roi: str = "matcher"
     roi_estimator: str = "closest_contact"
     d_thres: float = 0.03
     tracker: str = "ground_truth"
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
+    jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
 
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed."""
         p = self.profile
         return {
+            "version": BENCH_VERSION,
             "task": self.task, "setting": self.setting, "method": method, "model": METHODS[method].model,
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
             "backbone": p.backbone if METHODS[method].features else None,
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
             "matcher": None if self.novel_roi == "oracle" else [p.part_matcher, p.part_matcher_kwargs, p.backbone],
-            "novel_roi": self.novel_roi, "refine": self.refine, "steps": p.steps, "batch_size": p.batch_size,
+            "novel_roi": self.novel_roi, "refine": self.refine, "reestimate": self.reestimate, "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
             "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
@@ -245,13 +252,14 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
     import cv2
 
-    from semcorr.inference import draw_prediction, predict_scene, refine_prediction
+    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
 
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
     pairs = [ws.pair(i, m.features) for i in chosen]
-    one = OneShotConfig(backbone=p.backbone if m.features else None, model=m.model, steps=p.steps,
+    one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
+                        steps=p.steps,
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                         model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting)
     t_train = time.perf_counter()
@@ -261,24 +269,30 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
 
     wandb.finish()  # the next fit gets its own offline run in its own folder
     backbone = ws.backbone() if m.features else None
-    per_pair, errors = [], {}
+    per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
     bar = progress.add_task(f"  {method} {shots}-shot seed {seed}: test pairs", total=len(test))
     for n, j in enumerate(test):
         scene = ws.scene(j)
         try:
             regions = ws.regions(chosen[0], j)
-            pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=ws.feature_cache)
+            pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.reestimate,
+                                              feature_cache_dir=ws.feature_cache)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
             progress.advance(bar)
             continue
         full_a, full_b = ws.full_clouds(j)
+        detail = {"scene": scene.name, "reestimation": rounds, **pose_error(pred.T_goal_from_observed, observed_to_oracle_goal(scene),
+                                                    full_a.points)}
         if cfg.refine:
-            refine_prediction(pred, full_a.points, full_b.points)
+            ref = refine_prediction(pred, full_a.points, full_b.points)
+            detail["refine_mm"] = round(1000 * ref.distance, 1)
+            detail["refine_resolved"] = bool(ref.resolved)
         success = ws.score(j, pred.T_goal_from_observed)
         per_pair.append(success)
+        details.append({**detail, "success": success})
         if seed == 0 and n < cfg.n_pictures:
             picture = draw_prediction(scene, pred, full_a.points, text=f"{method} {shots}-shot: {100 * success:.0f}%")
             _, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
@@ -289,8 +303,24 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         "method": method, "shots": shots, "seed": seed, "train_pairs": chosen,
         "train_pair_names": [pair.meta["source"] for pair in pairs],
         "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
+        "details": details,
         "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
     }
+
+
+def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -> dict[str, float]:
+    """Distance of a predicted goal motion from the oracle's (both (4, 4), camera frame) before any
+    refinement: rotation angle (deg) and distance (mm) between A's observed centroid ((N, 3) metres) moved
+    by each."""
+    from scipy.spatial.transform import Rotation
+
+    from semcorr.geometry import transform_points
+
+    R = np.asarray(T_pred)[:3, :3] @ np.asarray(T_oracle)[:3, :3].T
+    c = np.asarray(points_a, np.float64).mean(0, keepdims=True)
+    d = transform_points(np.asarray(T_pred, np.float64), c) - transform_points(np.asarray(T_oracle, np.float64), c)
+    return {"rot_err_deg": round(float(np.degrees(Rotation.from_matrix(R).magnitude())), 2),
+            "trans_err_mm": round(1000 * float(np.linalg.norm(d)), 1)}
 
 
 def oracle_success(ws: Workspace) -> dict[str, Any]:
@@ -326,7 +356,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, novel RoI: {cfg.novel_roi}, "
-             f"refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"re-estimated regions: {cfg.reestimate} rounds, refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
@@ -361,6 +391,41 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     atomic_write_bytes(out / "success_vs_shots.png", buf.getvalue())
 
 
+def _record_path(out: Path, method: str, shots: int, seed: int) -> Path:
+    return out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
+
+
+def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress) -> dict[str, Any]:
+    """Run one (method, shots, seed) and write its record atomically (what resuming reads)."""
+    path = _record_path(ws.out, method, shots, seed)
+    key = ws.cfg.run_key(method)
+    record = run_one(ws, method, shots, seed, progress, path.with_suffix(""))
+    record.update(config_hash=_key_hash(key), config=key)
+    atomic_write_text(path, json.dumps(record, indent=1))
+    return record
+
+
+def _warm(ws: Workspace, pending: list[tuple[int, int, str]]) -> None:
+    """Build what parallel workers would otherwise race to write: assets (done by the Workspace), and the
+    training demos' features in the on-disk cache."""
+    for seed, shots, method in pending:
+        if METHODS[method].features:
+            for i in train_indices(len(ws.train_pool), shots, seed):
+                ws.roi(i)
+
+
+def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str) -> dict[str, Any]:
+    """Worker process of ``--jobs N``: its share of the CPU threads, its own workspace, no live display."""
+    import os
+
+    import torch
+    from rich.progress import Progress
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // cfg.jobs))
+    with Progress(disable=True) as quiet:
+        return _run_and_save(Workspace(cfg, out), method, shots, seed, quiet)
+
+
 def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     """Run (or resume) the benchmark into ``out``; returns the ``results.json`` content."""
     t0 = time.perf_counter()
@@ -371,32 +436,42 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
                          f"profile {cfg.profile_name!r}; use --shots up to {len(ws.train_pool)}")
     seeds = [0] if cfg.quick else list(range(cfg.seeds))
     jobs = [(s, k, m) for s in seeds for k in cfg.shots for m in cfg.methods]
-    results: dict[str, dict[str, list[float]]] = {m: {str(k): [] for k in cfg.shots} for m in cfg.methods}
-    done = trained = 0
+    records: dict[tuple[int, int, str], dict[str, Any]] = {}
+    for seed, shots, method in jobs:
+        path = _record_path(out, method, shots, seed)
+        if path.exists():
+            record = json.loads(path.read_text())
+            if record.get("config_hash") == _key_hash(cfg.run_key(method)):
+                records[(seed, shots, method)] = record
+    pending = [j for j in jobs if j not in records]
+    done, trained = len(records), 0
     with _progress() as progress:
-        bar = progress.add_task(f"{cfg.task} ({cfg.setting})", total=len(jobs))
-        for seed, shots, method in jobs:
-            key = cfg.run_key(method)
-            path = out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
-            record = None
-            if path.exists():
-                record = json.loads(path.read_text())
-                if record.get("config_hash") != _key_hash(key):
-                    record = None
-            if record is None:
+        bar = progress.add_task(f"{cfg.task} ({cfg.setting})", total=len(jobs), completed=done)
+        if cfg.jobs > 1 and len(pending) > 1:
+            _warm(ws, pending)  # assets, demos and cached features once, before the workers share them
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            progress.update(bar, description=f"{cfg.task}: {len(pending)} runs, {cfg.jobs} in parallel")
+            with ProcessPoolExecutor(cfg.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = {pool.submit(_run_job, cfg, out, *job): job for job in pending}
+                for future in as_completed(futures):
+                    records[futures[future]] = future.result()
+                    trained += 1
+                    progress.advance(bar)
+        else:
+            for seed, shots, method in pending:
                 progress.update(bar, description=f"{cfg.task}: {method} {shots}-shot seed {seed}")
-                record = run_one(ws, method, shots, seed, progress, path.with_suffix(""))
-                record.update(config_hash=_key_hash(key), config=key)
-                atomic_write_text(path, json.dumps(record, indent=1))
+                records[(seed, shots, method)] = _run_and_save(ws, method, shots, seed, progress)
                 trained += 1
-            else:
-                done += 1
-            results[method][str(shots)].append(record["success"])
-            progress.advance(bar)
+                progress.advance(bar)
         oracle = oracle_success(ws)
+    results: dict[str, dict[str, list[float]]] = {m: {str(k): [] for k in cfg.shots} for m in cfg.methods}
+    for seed, shots, method in jobs:
+        results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
-        "quick": cfg.quick, "refine": cfg.refine, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
+        "quick": cfg.quick, "refine": cfg.refine, "reestimate": cfg.reestimate, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "oracle": oracle, "runs": {"trained": trained, "resumed": done},
@@ -422,15 +497,24 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
+    parser.add_argument("--reestimate", type=int, default=DEFAULT_REESTIMATE, metavar="N",
+                        help="rounds of re-estimating the test regions at the predicted pose (0 = none; "
+                             f"default {DEFAULT_REESTIMATE})")
     parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default="matcher",
                         help="regions on the test pairs: transferred by the part matcher, or the oracle's")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the profile's)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
     ns = parser.parse_args(argv)
+    if ns.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {ns.jobs}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
                          f"valid: {', '.join(METHODS)}")
+    if ns.reestimate < 0:
+        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
         raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
     profile = replace(PROFILES[ns.profile])
@@ -443,7 +527,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         profile.steps = ns.steps
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
-                      quick=ns.quick, refine=ns.refine, novel_roi=ns.novel_roi)
+                      quick=ns.quick, refine=ns.refine, reestimate=ns.reestimate, novel_roi=ns.novel_roi,
+                      jobs=ns.jobs)
     return cfg, Path(ns.out)
 
 

@@ -2,10 +2,13 @@
 
 1. generate a training mug pair and record one pouring demonstration (PyBullet, 640×480 RGB-D);
 2. find its regions of interaction (``closest_contact``, eq 1–3, poses from the ``ground_truth`` tracker)
-   and lift the backbone's features onto their points;
-3. fit the cross-pose model on that single pair (random SE(3) augmentation every step);
-4. on a novel pair of *test-family* mugs, transfer the regions (part matcher, or the oracle's regions
-   with ``--novel-roi oracle``), predict the pouring pose, and run the pouring simulation;
+   and the table normal (world up); with ``--model-features``, lift the backbone's features onto the points;
+3. fit the cross-pose model on that single pair (every step: A turned and the whole scene yawed about the
+   up direction, random shifts);
+4. on a novel pair of *test-family* mugs, transfer the regions (part matcher on the backbone's features, or
+   the oracle's regions with ``--novel-roi oracle``), predict the pouring pose, re-estimate the regions at
+   the predicted pose and predict again (``--reestimate`` rounds), remove interpenetration (refinement),
+   and run the pouring simulation;
 5. write ``prediction.png`` / ``prediction.json`` / ``result.json`` in the run folder, print one line.
 """
 
@@ -21,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_REESTIMATE, DEFAULT_ROI_ESTIMATOR,
+                              DEFAULT_TRACKER)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -35,6 +39,9 @@ class OneShotConfig:
     d_thres: float = 0.03
     tracker: str = DEFAULT_TRACKER
     part_matcher: str = "affcorrs"
+    #: feed the backbone's features to the cross-pose model (the paper's semantic input); False = the model
+    #: sees geometry only and the backbone serves the part matcher (measured better on novel views)
+    model_features: bool = True
     novel_roi: str = "matcher"  # "matcher" or "oracle"
     steps: int = 1000
     batch_size: int = 8
@@ -43,9 +50,14 @@ class OneShotConfig:
     num_points: int = 256
     model_kwargs: dict = field(default_factory=lambda: {"emb_dim": 128, "ff_dim": 256})
     lr: float = 1e-4
+    #: training-time feature corruption (see CrossPoseDataset)
+    feature_dropout: float = 0.0
+    feature_noise: float = 0.0
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
+    #: rounds of re-estimating the novel regions at the predicted pose (semcorr.inference.reestimate_regions)
+    reestimate: int = DEFAULT_REESTIMATE
 
 
 def _log(message: str) -> None:
@@ -109,11 +121,15 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     from semcorr.model.data import CrossPoseDataModule
     from semcorr.model.module import CrossPoseModule
 
-    data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed)
+    # augmentation: A turned like the setting's objects (upright: yaw only), the scene yawed about the table
+    # normal, so one demonstration covers every yaw of the pair and of the camera
+    data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed,
+                               rotation=cfg.setting, scene_rotation="upright",
+                               feature_dropout=cfg.feature_dropout, feature_noise=cfg.feature_noise)
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
-                             backbone=cfg.backbone)
+                             backbone=cfg.backbone if cfg.model_features else None)
     logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
     trainer = L.Trainer(
         max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
@@ -128,8 +144,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
 def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     import cv2
 
-    from semcorr.inference import draw_prediction, predict_scene, refine_prediction, transfer_regions
-    from semcorr.model.data import TrainingPair
+    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, transfer_regions
+    from semcorr.model.demo_data import pair_from_roi
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
@@ -154,12 +170,12 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     lap("simulate demo + novel scene", t0)
 
     t0 = time.perf_counter()
-    backbone = create_backbone(cfg.backbone)
+    backbone = create_backbone(cfg.backbone) if cfg.model_features else None
     roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(cfg.tracker))
-    pair = TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start,
-                        meta={"source": str(run_dir / "demo"), "backbone": cfg.backbone})
-    lap(f"region of interaction + {cfg.backbone} features ({len(roi.a)} + {len(roi.b)} points)", t0)
+    pair = pair_from_roi(roi, {"source": str(run_dir / "demo"), "backbone": cfg.backbone if backbone else None})
+    what = f" + {cfg.backbone} features" if backbone else " (geometry only)"
+    lap(f"region of interaction{what} ({len(roi.a)} + {len(roi.b)} points)", t0)
 
     t0 = time.perf_counter()
     module, ckpt = fit_pairs([pair], cfg, run_dir)
@@ -171,7 +187,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     else:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
-    prediction = predict_scene(module, scene, regions, backbone)
+    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, cfg.reestimate)
     full_a = cloud_from_scene(scene, scene.mask_a, None)
     refinement = None
     if cfg.refine:
@@ -195,10 +211,12 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
         "regions": {"source": regions.source, "score_manipulator": regions.score_a,
                     "score_manipulandum": regions.score_b},
+        "reestimation": prediction.info.get("reestimation", []),
         "refinement": refinement,
     }, indent=2))
     summary = {
         "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
+        "model_input": f"geometry + {cfg.backbone} features" if cfg.model_features else "geometry",
         "oracle_success": oracle.success, "config": asdict(cfg), "checkpoint": str(ckpt),
         "timings_s": timings, "seconds": round(time.perf_counter() - t_start, 1), "result": line,
     }
@@ -214,6 +232,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"feature backbone (default {defaults.backbone})")
     parser.add_argument("--model", default=defaults.model, help="cross-pose model plugin")
     parser.add_argument("--part-matcher", default=defaults.part_matcher, help="part matcher plugin")
+    parser.add_argument("--model-features", action=argparse.BooleanOptionalAction, default=False,
+                        help="also feed the backbone's features to the cross-pose model, as the paper does "
+                             "(default off: measured to generalise worse to novel views, see the README; the "
+                             "backbone always drives the part matcher)")
     parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default=defaults.novel_roi,
                         help="regions on the novel pair: transferred by the part matcher, or the oracle's")
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
@@ -221,13 +243,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--paper-size", action="store_true",
                         help="the paper's model size (512 wide) on 512 points: for GPUs (~1.8 h of training on 2 CPU cores)")
+    parser.add_argument("--reestimate", type=int, default=defaults.reestimate, metavar="N",
+                        help="rounds of re-estimating the novel regions at the predicted pose (0 = none)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
                         help="collision-free refinement of the predicted pose (default on)")
     ns = parser.parse_args(argv)
     if ns.steps < 1:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
+    if ns.reestimate < 0:
+        parser.error(f"--reestimate must be >= 0, got {ns.reestimate}")
     cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
-                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine)
+                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine,
+                        reestimate=ns.reestimate, model_features=ns.model_features)
     if ns.paper_size:
         cfg.model_kwargs, cfg.num_points = {}, 512
     run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")

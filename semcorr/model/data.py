@@ -30,7 +30,8 @@ _ARRAYS = ("points_a", "feats_a", "points_b", "feats_b", "T_goal_from_start")
 class TrainingPair:
     """``points_a`` (N, 3) / ``points_b`` (M, 3) float32 metres; ``feats_a`` (N, C) / ``feats_b`` (M, C)
     float32 (C may be 0); ``T_goal_from_start`` (4, 4) float64 rigid; ``meta``: JSON-serialisable dict
-    (backbone name/config, source, ...)."""
+    (backbone name/config, source, ...); ``up``: (3,) unit world-up direction (against gravity) in the pair's
+    frame, e.g. the table normal seen by the demo camera, or None when unknown."""
 
     points_a: np.ndarray
     feats_a: np.ndarray
@@ -38,6 +39,7 @@ class TrainingPair:
     feats_b: np.ndarray
     T_goal_from_start: np.ndarray
     meta: dict = field(default_factory=dict)
+    up: np.ndarray | None = None
 
     @property
     def feature_dim(self) -> int:
@@ -82,6 +84,13 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
             f"{where}: field 'T_goal_from_start' is not a rigid transform (rotation block must be orthonormal "
             "with det +1, last row [0, 0, 0, 1]); re-orthonormalise it (e.g. scipy Rotation.from_matrix)"
         )
+    up = None
+    if pair.up is not None:
+        up = np.asarray(pair.up, dtype=np.float64)
+        if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-6:
+            raise ValueError(f"{where}: field 'up' must be a finite non-zero 3-vector (world up in the pair's "
+                             f"frame) or None, got {pair.up!r}")
+        up = up / np.linalg.norm(up)
     return TrainingPair(
         points_a=arrays["points_a"].astype(np.float32),
         feats_a=arrays["feats_a"].astype(np.float32),
@@ -89,6 +98,7 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
         feats_b=arrays["feats_b"].astype(np.float32),
         T_goal_from_start=T,
         meta=dict(pair.meta),
+        up=up,
     )
 
 
@@ -96,7 +106,8 @@ def save_pair(path: str | Path, pair: TrainingPair) -> Path:
     """Write ``pair`` to ``path`` (.npz, atomic); ``meta`` is stored as JSON."""
     pair = validate_pair(pair, f"save_pair({path})")
     buf = io.BytesIO()
-    np.savez(buf, **{name: getattr(pair, name) for name in _ARRAYS}, meta=np.array(json.dumps(pair.meta)))
+    extra = {} if pair.up is None else {"up": pair.up}
+    np.savez(buf, **{name: getattr(pair, name) for name in _ARRAYS}, **extra, meta=np.array(json.dumps(pair.meta)))
     return atomic_write_bytes(path, buf.getvalue())
 
 
@@ -117,8 +128,12 @@ def load_pair(path: str | Path) -> TrainingPair:
             meta = json.loads(str(data["meta"]))
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
-        pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta)
+        pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta,
+                            up=data["up"] if "up" in data.files else None)
     return validate_pair(pair, str(path))
+
+
+SCENE_ROTATIONS = ("none", "upright", "arbitrary")
 
 
 def _rotation(rng: np.random.Generator, mode: str, up_axis: np.ndarray) -> np.ndarray:
@@ -140,12 +155,15 @@ class CrossPoseDataset(Dataset):
     """``length`` augmented samples drawn from ``pairs``; sample ``i`` is a deterministic function of
     ``(seed, i)``.
 
-    Sample ``i`` uses pair ``i % len(pairs)``: a random subset of ``num_points`` points per object (with replacement when an object has
-    fewer); A moved by a random rigid transform (rotation about its centroid: ``"arbitrary"`` or yaw about
-    ``up_axis`` for ``"upright"``; translation N(0, ``translation_std``) m per axis); the whole scene shifted
-    by N(0, ``translation_std``) (and rotated like A if ``rotate_scene``); the ground truth recomputed.
+    Sample ``i`` uses pair ``i % len(pairs)``: a random subset of ``num_points`` points per object (with
+    replacement when an object has fewer); A moved by a random rigid transform (rotation about its centroid:
+    ``rotation="arbitrary"`` or a yaw about the up direction for ``"upright"``; translation
+    N(0, ``translation_std``) m per axis); then the whole scene rotated about B's centroid
+    (``scene_rotation``: ``"none"``, ``"upright"`` = yaw about up, or ``"arbitrary"``) and shifted by
+    N(0, ``translation_std``); the ground truth recomputed. The up direction is the pair's ``up`` when
+    known, else ``up_axis``; yaws leave it unchanged (an arbitrary scene rotation turns it too).
     Returns a dict of float32 tensors ``points_a`` (N, 3), ``feats_a`` (N, C), ``points_b``, ``feats_b``,
-    ``T_goal_from_start`` (4, 4), and int64 ``index_a``/``index_b``: which rows of the pair were drawn.
+    ``T_goal_from_start`` (4, 4), ``up`` (3,), and int64 ``index_a``/``index_b``: which rows were drawn.
     """
 
     def __init__(
@@ -157,13 +175,31 @@ class CrossPoseDataset(Dataset):
         seed: int,
         up_axis: np.ndarray,
         translation_std: float = 0.1,
-        rotate_scene: bool = False,
+        scene_rotation: str = "upright",
+        feature_dropout: float = 0.0,
+        feature_noise: float = 0.0,
     ) -> None:
+        if not 0.0 <= feature_dropout <= 1.0:
+            raise ValueError(f"CrossPoseDataset: feature_dropout must be in [0, 1], got {feature_dropout}")
+        if feature_noise < 0:
+            raise ValueError(f"CrossPoseDataset: feature_noise must be >= 0, got {feature_noise}")
+        if scene_rotation not in SCENE_ROTATIONS:
+            raise ValueError(f"CrossPoseDataset: scene_rotation must be one of {SCENE_ROTATIONS}, got {scene_rotation!r}")
         if not pairs:
             raise ValueError("CrossPoseDataset: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
         self.pairs, self.length, self.num_points = pairs, length, num_points
         self.rotation, self.seed, self.up_axis = rotation, seed, up_axis
-        self.translation_std, self.rotate_scene = translation_std, rotate_scene
+        self.translation_std, self.scene_rotation = translation_std, scene_rotation
+        self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
+
+    def _features(self, feats: np.ndarray, rng: np.random.Generator, drop: bool) -> torch.Tensor:
+        if drop:
+            return torch.zeros(feats.shape, dtype=torch.float32)
+        if self.feature_noise > 0 and feats.shape[1] > 0:
+            noisy = feats + rng.normal(0.0, self.feature_noise / np.sqrt(feats.shape[1]), feats.shape)
+            norm = np.linalg.norm(feats, axis=1, keepdims=True)
+            feats = noisy / np.maximum(np.linalg.norm(noisy, axis=1, keepdims=True), 1e-12) * norm
+        return torch.from_numpy(np.ascontiguousarray(feats, dtype=np.float32))
 
     def __len__(self) -> int:
         return self.length
@@ -175,19 +211,23 @@ class CrossPoseDataset(Dataset):
         idx_b = rng.choice(len(pair.points_b), self.num_points, replace=len(pair.points_b) < self.num_points)
         pa = pair.points_a[idx_a].astype(np.float64)
         pb = pair.points_b[idx_b].astype(np.float64)
-        G_a = _about(_rotation(rng, self.rotation, self.up_axis), pa.mean(0), rng.normal(0, self.translation_std, 3))
+        up = self.up_axis if pair.up is None else np.asarray(pair.up, np.float64)
+        G_a = _about(_rotation(rng, self.rotation, up), pa.mean(0), rng.normal(0, self.translation_std, 3))
         T = pair.T_goal_from_start @ np.linalg.inv(G_a)
         pa = transform_points(G_a, pa)
-        R_s = _rotation(rng, self.rotation, self.up_axis) if self.rotate_scene else np.eye(3)
+        R_s = np.eye(3) if self.scene_rotation == "none" else _rotation(rng, self.scene_rotation, up)
+        up = R_s @ up
         G_s = _about(R_s, pb.mean(0), rng.normal(0, self.translation_std, 3))
         pa, pb = transform_points(G_s, pa), transform_points(G_s, pb)
         T = G_s @ T @ np.linalg.inv(G_s)
+        drop = self.feature_dropout > 0 and rng.random() < self.feature_dropout
         return {
             "points_a": torch.from_numpy(pa.astype(np.float32)),
-            "feats_a": torch.from_numpy(pair.feats_a[idx_a]),
+            "feats_a": self._features(pair.feats_a[idx_a], rng, drop),
             "points_b": torch.from_numpy(pb.astype(np.float32)),
-            "feats_b": torch.from_numpy(pair.feats_b[idx_b]),
+            "feats_b": self._features(pair.feats_b[idx_b], rng, drop),
             "T_goal_from_start": torch.from_numpy(T.astype(np.float32)),
+            "up": torch.from_numpy(up.astype(np.float32)),
             "index_a": torch.from_numpy(idx_a),
             "index_b": torch.from_numpy(idx_b),
         }
@@ -200,8 +240,9 @@ class CrossPoseDataModule(L.LightningDataModule):
     (:func:`semcorr.model.synthetic.make_synthetic_pair`, width ``synthetic_feature_dim``) to add;
     in-memory pairs can be added with :meth:`add_pairs` before ``setup``. An epoch is ``steps`` batches of
     ``batch_size`` freshly augmented samples; validation uses ``val_transforms`` fixed random transforms
-    per pair (seeded, disjoint from the training draws). ``up_axis``: world up in the points' frame for
-    ``rotation="upright"`` (camera frame: -y for a level camera).
+    per pair (seeded, disjoint from the training draws). ``rotation`` / ``scene_rotation``: augmentation of
+    A / of the whole scene (see :class:`CrossPoseDataset`). ``up_axis``: world up in the points' frame for
+    pairs that do not carry their own ``up`` (camera frame: -y for a level camera).
     """
 
     def __init__(
@@ -217,12 +258,17 @@ class CrossPoseDataModule(L.LightningDataModule):
         seed: int = 0,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006
         translation_std: float = 0.1,
-        rotate_scene: bool = False,
+        scene_rotation: Literal["none", "upright", "arbitrary"] = "upright",
+        feature_dropout: float = 0.0,
+        feature_noise: float = 0.0,
         num_workers: int = 0,
     ) -> None:
         super().__init__()
         if rotation not in ("arbitrary", "upright"):
             raise ValueError(f"CrossPoseDataModule: rotation must be 'arbitrary' or 'upright', got {rotation!r}")
+        if scene_rotation not in SCENE_ROTATIONS:
+            raise ValueError(f"CrossPoseDataModule: scene_rotation must be one of {SCENE_ROTATIONS}, "
+                             f"got {scene_rotation!r}")
         for name, value in (("num_points", num_points), ("batch_size", batch_size), ("steps", steps)):
             if value <= 0:
                 raise ValueError(f"CrossPoseDataModule: {name} must be > 0, got {value}")
@@ -235,7 +281,8 @@ class CrossPoseDataModule(L.LightningDataModule):
         self.num_points, self.batch_size, self.steps = num_points, batch_size, steps
         self.val_transforms, self.rotation, self.seed = val_transforms, rotation, seed
         self.up_axis = axis / np.linalg.norm(axis)
-        self.translation_std, self.rotate_scene, self.num_workers = translation_std, rotate_scene, num_workers
+        self.translation_std, self.scene_rotation, self.num_workers = translation_std, scene_rotation, num_workers
+        self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
         self._extra: list[TrainingPair] = []
         self._pairs: list[TrainingPair] | None = None
         self.train_set: CrossPoseDataset | None = None
@@ -279,8 +326,9 @@ class CrossPoseDataModule(L.LightningDataModule):
         pairs = self.all_pairs()
         _ = self.feature_dim
         common = dict(num_points=self.num_points, rotation=self.rotation, up_axis=self.up_axis,
-                      translation_std=self.translation_std, rotate_scene=self.rotate_scene)
-        self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common)
+                      translation_std=self.translation_std, scene_rotation=self.scene_rotation)
+        train_only = dict(feature_dropout=self.feature_dropout, feature_noise=self.feature_noise)
+        self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common, **train_only)
         # validation draws use a different seed stream than training: held-out transforms
         self.val_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 10_000_019, **common)
 

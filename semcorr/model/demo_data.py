@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+import numpy as np
+
 from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
 from semcorr.model.data import CrossPoseDataModule, TrainingPair
 
@@ -19,7 +21,9 @@ log = logging.getLogger(__name__)
 
 def pair_from_roi(roi: Any, meta: dict[str, Any]) -> TrainingPair:
     """A :class:`TrainingPair` from a :class:`~semcorr.types.RegionOfInteraction`."""
-    return TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start, meta=meta)
+    up = getattr(roi, "up", None)
+    return TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start, meta=meta,
+                        up=None if up is None else np.asarray(up, np.float64))
 
 
 class DemoDataModule(CrossPoseDataModule):

@@ -8,7 +8,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from semcorr.geometry import rotation_error_deg, transform_points
+from semcorr.geometry import rotation_error_deg, rotation_to_z, transform_points
 from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import create_model
 
@@ -18,8 +18,9 @@ class CrossPoseModule(L.LightningModule):
     ``model_kwargs``; Adam with learning rate ``lr``; losses weighted by the λ's (eq 12).
 
     Normalisation (training, validation and :meth:`predict_transform` alike): both clouds are shifted by
-    B's centroid and divided by ``length_scale`` metres, so the network sees object-sized coordinates of
-    order 1 (the models are translation-equivariant; only the scale changes what they see); predicted
+    B's centroid, turned so the world-up direction (the batch's ``up``, e.g. the demo's table normal in its
+    camera frame; ``up_axis`` when a batch has none) becomes +z, and divided by ``length_scale`` metres. The
+    network thus sees upright, object-sized coordinates of order 1 whatever the camera's tilt; predicted
     transforms are mapped back to the input frame in metres. Losses are in units of ``length_scale``.
     Validation logs the losses, the rotation error (deg) and the translation error (mm) of A's centroid
     at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``).
@@ -40,6 +41,7 @@ class CrossPoseModule(L.LightningModule):
         length_scale: float = 0.1,
         backbone: str | None = None,
         backbone_kwargs: dict[str, Any] | None = None,
+        up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - jsonargparse needs a plain default
     ) -> None:
         super().__init__()
         if length_scale <= 0:
@@ -50,38 +52,58 @@ class CrossPoseModule(L.LightningModule):
         self._val_errors: list[torch.Tensor] = []
 
     # ------------------------------------------------------------------ normalisation
-    def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(B, N, 3), (B, M, 3) metres → normalised clouds and the centre c (B, 1, 3) that was removed."""
+    def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor, up: torch.Tensor | None = None):
+        """(B, N, 3), (B, M, 3) metres (and (B, 3) world-up directions in their frame) → the clouds in the
+        normalised frame ``p_n = R_up (p - c) / s`` and that frame ``(c, R_up)``: c (B, 1, 3) is B's
+        centroid, R_up (B, 3, 3) turns ``up`` onto +z (identity when ``up`` is None)."""
         centre = points_b.mean(dim=1, keepdim=True)
         s = self.hparams.length_scale
-        return (points_a - centre) / s, (points_b - centre) / s, centre
+        if up is None:
+            R_up = torch.eye(3, dtype=points_a.dtype, device=points_a.device).expand(points_a.shape[0], 3, 3)
+        else:
+            R_up = rotation_to_z(up.to(points_a.dtype))
+        return ((points_a - centre) @ R_up.transpose(1, 2) / s, (points_b - centre) @ R_up.transpose(1, 2) / s,
+                (centre, R_up))
 
-    def _to_normalised_T(self, T: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
-        """(B, 4, 4) metric transform → the same motion in normalised coordinates."""
-        c = centre.squeeze(1)
+    def _to_normalised_T(self, T: torch.Tensor, frame) -> torch.Tensor:
+        """(B, 4, 4) metric transform → the same motion in the normalised frame:
+        ``R_n = R_up R R_upᵀ``, ``t_n = R_up (t + R c - c) / s``."""
+        centre, R_up = frame
+        c = centre.squeeze(1).to(T.dtype)
+        R_up = R_up.to(T.dtype)
         R = T[:, :3, :3]
         out = T.clone()
-        out[:, :3, 3] = (T[:, :3, 3] + (R @ c.unsqueeze(-1)).squeeze(-1) - c) / self.hparams.length_scale
+        out[:, :3, :3] = R_up @ R @ R_up.transpose(1, 2)
+        t = T[:, :3, 3] + (R @ c.unsqueeze(-1)).squeeze(-1) - c
+        out[:, :3, 3] = (R_up @ t.unsqueeze(-1)).squeeze(-1) / self.hparams.length_scale
         return out
 
-    def _to_metric_T(self, T_n: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
-        """Inverse of :meth:`_to_normalised_T`: ``t = s t_n + c - R c``."""
+    def _to_metric_T(self, T_n: torch.Tensor, frame) -> torch.Tensor:
+        """Inverse of :meth:`_to_normalised_T`: ``R = R_upᵀ R_n R_up``, ``t = s R_upᵀ t_n + c - R c``."""
+        centre, R_up = frame
         c = centre.squeeze(1).to(T_n.dtype)
-        R = T_n[:, :3, :3]
+        R_up = R_up.to(T_n.dtype)
         out = T_n.clone()
-        out[:, :3, 3] = self.hparams.length_scale * T_n[:, :3, 3] + c - (R @ c.unsqueeze(-1)).squeeze(-1)
+        R = R_up.transpose(1, 2) @ T_n[:, :3, :3] @ R_up
+        out[:, :3, :3] = R
+        t = self.hparams.length_scale * (R_up.transpose(1, 2) @ T_n[:, :3, 3].unsqueeze(-1)).squeeze(-1)
+        out[:, :3, 3] = t + c - (R @ c.unsqueeze(-1)).squeeze(-1)
         return out
 
     # ------------------------------------------------------------------ steps
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
-        pa, pb, centre = self._normalise(batch["points_a"], batch["points_b"])
+        up = batch.get("up")
+        if up is None:
+            up = torch.tensor(self.hparams.up_axis, dtype=torch.float32, device=self.device)
+            up = up.expand(batch["points_a"].shape[0], 3)
+        pa, pb, frame = self._normalise(batch["points_a"], batch["points_b"], up)
         T_gt = batch["T_goal_from_start"].float()
         out = self.model(pa, batch["feats_a"], pb, batch["feats_b"])
         losses = cross_pose_losses(
-            out, pa, pb, self._to_normalised_T(T_gt, centre),
+            out, pa, pb, self._to_normalised_T(T_gt, frame),
             self.hparams.lambda_disp, self.hparams.lambda_corr, self.hparams.lambda_cons,
         )
-        return losses, self._to_metric_T(out.T_pred.float(), centre), T_gt
+        return losses, self._to_metric_T(out.T_pred.float(), frame), T_gt
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         losses, _, _ = self._step(batch)
@@ -117,10 +139,12 @@ class CrossPoseModule(L.LightningModule):
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def predict_transform(self, points_a, feats_a, points_b, feats_b):
+    def predict_transform(self, points_a, feats_a, points_b, feats_b, up=None):
         """``T_goal_from_start`` for A relative to B: inputs (N, 3)/(N, C)/(M, 3)/(M, C) or batched
         (B, N, 3)/…, metres, numpy or torch → (4, 4) or (B, 4, 4) float64 (numpy if ``points_a`` was
-        numpy, else a torch tensor on the module's device). Uses eval mode, restoring the previous mode."""
+        numpy, else a torch tensor on the module's device). ``up``: (3,) or (B, 3) world-up direction in the
+        points' frame, as in training (the data module's ``up_axis`` when None). Uses eval mode, restoring
+        the previous mode."""
         as_numpy = isinstance(points_a, np.ndarray)
         tensors = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x) for x in (points_a, feats_a, points_b, feats_b)]
         single = tensors[0].dim() == 2
@@ -130,9 +154,13 @@ class CrossPoseModule(L.LightningModule):
         was_training = self.training
         self.eval()
         try:
-            pa_n, pb_n, centre = self._normalise(pa, pb)
+            if up is None:
+                up = self.hparams.up_axis
+            up_t = torch.as_tensor(np.asarray(up, np.float32) if not torch.is_tensor(up) else up)
+            up_t = up_t.to(self.device, torch.float32).reshape(-1, 3).expand(pa.shape[0], 3)
+            pa_n, pb_n, frame = self._normalise(pa, pb, up_t)
             out = self.model(pa_n, fa, pb_n, fb)
-            T = self._to_metric_T(out.T_pred.double(), centre.double())
+            T = self._to_metric_T(out.T_pred.double(), (frame[0].double(), frame[1].double()))
         finally:
             self.train(was_training)
         if single:

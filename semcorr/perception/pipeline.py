@@ -4,6 +4,7 @@ Components come in as instances (build them with ``semcorr.registry.create_*``).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,13 +70,17 @@ def demo_clouds(
     feature_cache_dir=None,
     cloud_options: CloudOptions | None = None,
 ) -> tuple[ObjectCloud, ObjectCloud]:
-    """First-frame clouds of manipulator and manipulandum with features (C = 0 when ``backbone`` is None)."""
+    """First-frame clouds of manipulator and manipulandum with features (C = 0 when ``backbone`` is None).
+
+    Each object's features come from its own crop (its mask's box plus margin, resized to the backbone's
+    input), so an object fills the backbone's view whatever its distance and the other object's place."""
     opts = cloud_options or CloudOptions()
     frame = demo.frames[0]
     a = _cloud(frame, demo.intrinsics, demo.mask_a, f"demo {demo.name!r} manipulator (mask_a)", opts)
     b = _cloud(frame, demo.intrinsics, demo.mask_b, f"demo {demo.name!r} manipulandum (mask_b)", opts)
     cache = _cache(feature_cache_dir) if backbone is not None else None
-    a, b = _features(frame, [a, b], [demo.mask_a, demo.mask_b], backbone, feature_settings, cache)
+    (a,) = _features(frame, [a], [demo.mask_a], backbone, feature_settings, cache)
+    (b,) = _features(frame, [b], [demo.mask_b], backbone, feature_settings, cache)
     return a, b
 
 
@@ -87,18 +92,30 @@ def process_demonstration(
     feature_cache_dir=None,
     feature_settings: FeatureSettings | None = None,
     cloud_options: CloudOptions | None = None,
+    estimate_up: bool = True,
 ) -> RegionOfInteraction:
     """Demonstration → :class:`RegionOfInteraction` (RoI clouds with features, first-frame pose).
 
     ``feature_cache_dir``: folder for cached feature maps (None = ``cache_root()/"features"``, False = no
     cache, or a :class:`FeatureCache`). The tracker's trajectory is checked to be (T, 4, 4) with T = frames.
+    ``estimate_up``: fill ``up`` with the table normal of the first frame (:func:`~semcorr.perception.segment.table_up`).
     """
     a, b = demo_clouds(demo, backbone, feature_settings, feature_cache_dir, cloud_options)
     traj = np.asarray(tracker.track(demo), dtype=np.float64)
     if traj.shape != (len(demo.frames), 4, 4):
         raise ValueError(f"tracker {getattr(tracker, 'plugin_name', type(tracker).__name__)} returned shape "
                          f"{traj.shape}; expected ({len(demo.frames)}, 4, 4), one transform per frame")
-    return roi_estimator.estimate(a, b, traj, demo.frames[0].depth.shape)
+    roi = roi_estimator.estimate(a, b, traj, demo.frames[0].depth.shape)
+    if estimate_up:
+        from semcorr.perception.segment import table_up
+
+        try:
+            up = table_up(demo.frames[0], demo.intrinsics, (demo.mask_a, demo.mask_b))
+        except ValueError as exc:
+            raise ValueError(f"demonstration {demo.name!r}: cannot find the table plane for the up direction "
+                             f"({exc}); pass estimate_up=False to train in the camera frame") from exc
+        roi = dataclasses.replace(roi, up=up)
+    return roi
 
 
 def cloud_from_scene(
@@ -111,7 +128,8 @@ def cloud_from_scene(
     crop_masks: list[np.ndarray] | None = None,
 ) -> ObjectCloud:
     """Masked cloud of one object of a novel scene with features sampled as for demonstrations.
-    ``crop_masks`` (default ``[mask]``) set the feature crop; pass both objects' masks to crop as for demos."""
+    ``crop_masks`` (default ``[mask]``) set the feature crop; for a part of an object (an RoI) pass the
+    whole object's mask, as demonstrations crop each object around its own mask."""
     opts = cloud_options or CloudOptions()
     cloud = _cloud(scene.frame, scene.intrinsics, mask, f"scene {scene.name!r}", opts)
     cache = _cache(feature_cache_dir) if backbone is not None else None

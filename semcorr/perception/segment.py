@@ -80,6 +80,31 @@ def fit_table_plane(points: np.ndarray, settings: SegmentSettings = SegmentSetti
     return plane if plane[3] >= 0 else -plane
 
 
+def table_up(frame: RGBDFrame, intrinsics: Intrinsics, exclude: Sequence[np.ndarray | None] = (),
+             settings: SegmentSettings = SegmentSettings()) -> np.ndarray:
+    """(3,) unit world-up direction in the camera frame: the normal of the table plane (RANSAC on the
+    depth pixels outside the ``exclude`` masks), pointing to the camera's side. Objects stand on the table,
+    so their points must lie above it: a ValueError says so when most points of the excluded masks are
+    below the fitted plane (the dominant plane is not the support, e.g. a wall)."""
+    depth = np.asarray(frame.depth)
+    if depth.ndim != 2:
+        raise ValueError(f"table_up: frame.depth must be (H, W) metres, got shape {depth.shape}")
+    keep = np.ones(depth.shape, dtype=bool)
+    objects = np.zeros(depth.shape, dtype=bool)
+    for mask in exclude:
+        if mask is not None:
+            keep &= ~np.asarray(mask, bool)
+            objects |= np.asarray(mask, bool)
+    points, _ = backproject(depth, intrinsics, keep, settings.min_depth, settings.max_depth)
+    plane = fit_table_plane(points, settings)
+    if objects.any():
+        obj_points, _ = backproject(depth, intrinsics, objects, settings.min_depth, settings.max_depth)
+        if len(obj_points) and np.median(obj_points @ plane[:3] + plane[3]) < 0:
+            raise ValueError("table_up: the dominant plane of the depth image is not below the objects (no "
+                             "visible table?); give the up direction explicitly")
+    return plane[:3].copy()
+
+
 def plane_cluster(frame: RGBDFrame, intrinsics: Intrinsics, settings: SegmentSettings = SegmentSettings()
                   ) -> list[np.ndarray]:
     """Object candidate masks of a frame with no masks: table-plane removal + DBSCAN.
@@ -201,14 +226,19 @@ def backbone_features_fn(frame: RGBDFrame, intrinsics: Intrinsics, candidates: S
                          feature_settings=None, cache=None,
                          min_depth: float = MIN_DEPTH, max_depth: float = MAX_DEPTH
                          ) -> Callable[[np.ndarray], np.ndarray]:
-    """``mask -> (N, C)`` unit descriptors of the mask's valid-depth pixels, sampled from one feature map of
-    ``backbone`` computed on ``frame.color`` cropped around all ``candidates`` (see
-    :func:`semcorr.perception.features.extract_features`; ``cache``: a FeatureCache or None)."""
+    """``mask -> (N, C)`` unit descriptors of the mask's valid-depth pixels, sampled from a feature map of
+    ``backbone`` computed on ``frame.color`` cropped around that mask, as demonstrations crop each object
+    (see :func:`semcorr.perception.features.extract_features`; ``cache``: a FeatureCache or None).
+    ``candidates`` are checked to be masks of the frame."""
     from semcorr.perception.features import extract_features
 
-    fmap = extract_features(frame.color, backbone, list(candidates), feature_settings, cache)
+    for k, mask in enumerate(candidates):
+        if np.shape(mask) != np.shape(frame.depth):
+            raise ValueError(f"backbone_features_fn: candidate {k} has shape {np.shape(mask)}, the frame "
+                             f"{np.shape(frame.depth)}")
 
     def features(mask: np.ndarray) -> np.ndarray:
+        fmap = extract_features(frame.color, backbone, [np.asarray(mask, bool)], feature_settings, cache)
         _, pixels = backproject(frame.depth, intrinsics, mask, min_depth, max_depth)
         return fmap.sample(pixels)
 

@@ -46,6 +46,11 @@ class DemoConfig:
     depth_noise_std: float = 0.0  # at 1 m, see SimWorld.render
     min_mask_pixels: int = 150
     max_tries: int = 20
+    #: where A pours over B's rim: ``"away_from_handle"`` (the side of B opposite its handle, so the
+    #: demonstrated region is a semantic part that a one-shot part matcher can find on a novel mug; targets
+    #: without handle geometry fall back to the next) or ``"toward_manipulator"`` (the side facing A's
+    #: initial position, which depends on the layout only)
+    pour_approach: str = "away_from_handle"
 
 
 @lru_cache(maxsize=64)
@@ -99,6 +104,21 @@ class _Layout:
     extra: dict
 
 
+POUR_APPROACHES = ("away_from_handle", "toward_manipulator")
+
+
+def _approach_yaw(b: ObjectAsset, T_b: np.ndarray, xy_a, approach: str) -> float:
+    """Yaw (rad, about B's z, in B's frame, as :func:`pour_pose` takes it) of the direction from B's axis
+    towards A's body at the pouring pose."""
+    if approach not in POUR_APPROACHES:
+        raise ValueError(f"DemoConfig.pour_approach must be one of {POUR_APPROACHES}, got {approach!r}")
+    g = b.geometry
+    if approach == "away_from_handle" and g is not None and g.handle_center is not None:
+        return float(np.arctan2(-g.handle_center[1], -g.handle_center[0]))
+    a_in_b = T_b[:3, :3].T @ np.array([xy_a[0] - T_b[0, 3], xy_a[1] - T_b[1, 3], 0.0])
+    return float(np.arctan2(a_in_b[1], a_in_b[0]))
+
+
 def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Generator, cfg: DemoConfig) -> _Layout:
     w = cfg.workspace_half
     sep = cfg.min_separation if task == "pour" else max(cfg.min_separation, rack_params(b).base_half + 0.15)
@@ -116,8 +136,7 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     extra = {}
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
-        rel = xy_a - xy_b
-        T_goal = pour_pose(a, b, T_b, approach_yaw=float(np.arctan2(rel[1], rel[0])))
+        T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
     else:
         n_pegs = len(rack_params(b).pegs)
         peg = int(rng.integers(n_pegs))

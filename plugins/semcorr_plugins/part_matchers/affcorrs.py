@@ -4,19 +4,37 @@ Method (re-implemented from the paper's description, current libraries, CPU or G
 
 1. Both images are cropped to a square around their object (mask bounding box plus ``margin``) and resized
    to ``input_size``² before the backbone runs; descriptors are L2-normalised per cell.
-2. Cosine k-means centroids of the demo part's cells (``Q``), of the demo object's other cells (``R``) and
+2. *(ours, not in AffCorrs)* Spatial context: each cell's descriptor is extended with the object-masked mean
+   descriptor of its 3×3 and 7×7 cell neighbourhoods (``context_radii`` 1, 3; ``context_weight`` 2) and
+   re-normalised, so a cell is described by what surrounds it on the object (rim next to the cavity vs the
+   same texture mid-wall). AffCorrs' own descriptors are per cell.
+3. Cosine k-means centroids of the demo part's cells (``Q``), of the demo object's other cells (``R``) and
    of the demo background (``G``); clusters ``T`` of the novel object's cells and of its background.
-3. Cyclic ("mutual") scoring of each novel cluster ``t``: *forward*, the softmax over all demo centroids of
+4. Cyclic ("mutual") scoring of each novel cluster ``t``: *forward*, the softmax over all demo centroids of
    ``cos(t, ·) / temp_forward`` summed over ``Q`` (t looks like the part rather than the rest); *backward*,
    the softmax over novel clusters of ``cos(q, ·) / temp_backward`` summed over ``q ∈ Q`` (the part's
    centroids pick t), saturated at ``backward_share`` × the uniform share. ``p(t) = forward · backward``.
-4. Cell probabilities (each novel object cell takes its nearest cluster's ``p``; background cells 0),
-   divided by their maximum, are resampled bilinearly to image pixels and a dense CRF (``pydensecrf``:
+5. Cell probabilities (each novel object cell takes its nearest cluster's ``p``; background cells 0) are
+   divided by their maximum and *(ours)* remapped monotonically so that about ``area_prior`` (1.5) × the
+   demo part's share of the demo object lies above 0.5 (without it the max-normalised scores spread over
+   half the object). They are resampled bilinearly to image pixels and a dense CRF (``pydensecrf``:
    Gaussian + bilateral terms, unaries ``-log p``) gives the final mask, restricted to the novel object mask
    when one is given. A peak below ``min_peak`` or an empty CRF result → empty mask, score 0.
 
-Measured on simulated Mug-Pour RoIs (``benchmarks/part_matcher_iou.py``) the transfer is weak (mean IoU
-≈ 0.1): the RoI is the rim sector facing the other object, which appearance alone does not single out.
+Measured (``benchmarks/part_matcher_iou.py --pairs 10``, one training-family demo → 10 novel test-family
+pour pairs, object masks given, 2-core CPU, 0.4 s per match): mean IoU 0.146 (manipulator 0.153,
+manipulandum 0.140); plain AffCorrs (``context_weight=0, area_prior=0``) ≈ 0.11; ``nearest_neighbor``
+0.073; predicting the whole object 0.143 — far from a useful transfer. Where the demo view shows the RoI's
+side (the manipulator's handle on the same image side as in the demo) the manipulator IoU is 0.39–0.51;
+elsewhere the RoI lies on a side of the mug whose surface the demo never shows (e.g. the back rim's inner
+wall instead of the lip's outer wall). The transferred regions are therefore only the starting guess of
+:func:`semcorr.inference.reestimate_regions`, which re-estimates them at the predicted pose.
+Tried without gain (measured on an earlier oracle whose pour side was random relative to the target's
+handle): input 336², margin 0.05, layers 6/9-key/10, 32 target clusters, no CRF, the
+forward softmax over cells, mirrored demo (as a second exemplar or to choose the orientation), a vertical
+position term, mean distances to k-means parts as a layout descriptor (0.09–0.12), large context radii
+(broader masks: B up, A down). ``area_prior=3`` scores 0.174 (A 0.155, B 0.194) only by hedging with
+broader masks over the manipulandum's ambiguous side.
 
 Shared helpers (validation, cropping, features, k-means) are also used by ``nearest_neighbor``.
 """
@@ -271,6 +289,36 @@ class BackboneMatcherBase(PartMatcher):
         return PartMatch(np.zeros(novel_image.shape[:2], bool), 0.0)
 
 
+def context_descriptors(feats: torch.Tensor, mask: np.ndarray, radii: tuple[int, ...], weight: float) -> torch.Tensor:
+    """Descriptors with spatial context within the object: (h, w, C) unit cells → (h, w, C · (1 + len(radii)))
+    unit cells ``[f, weight · pool_r(f) …]``, where ``pool_r`` is the unit-normalised mean of the object's cells
+    (``mask`` (h, w) bool) in the (2r + 1)² window around each cell (zero where the window holds none)."""
+    if not radii or weight <= 0:
+        return feats
+    obj = torch.from_numpy(np.ascontiguousarray(mask)).to(feats.device, feats.dtype)[None, None]
+    x = feats.permute(2, 0, 1)[None] * obj
+    parts = [feats]
+    for r in radii:
+        k = 2 * int(r) + 1
+        num = F.avg_pool2d(x, k, stride=1, padding=int(r), count_include_pad=False)
+        den = F.avg_pool2d(obj, k, stride=1, padding=int(r), count_include_pad=False)
+        pooled = num / den.clamp_min(EPS)
+        parts.append(weight * F.normalize(pooled[0].permute(1, 2, 0), dim=-1, eps=EPS))
+    return F.normalize(torch.cat(parts, dim=-1), dim=-1, eps=EPS)
+
+
+def rescale_to_share(cells: np.ndarray, fg: np.ndarray, share: float) -> np.ndarray:
+    """Remap (h, w) cell probabilities in [0, 1] piecewise-linearly (monotone) so that the top ``share`` of the
+    ``fg`` (h, w) bool cells lie at or above 0.5 and the rest below: the value ``t`` at that quantile maps to
+    0.5, ``[t, 1] → [0.5, 1]``, ``[0, t) → [0, 0.5)``. ``share`` is a fraction in (0, 1]."""
+    values = np.sort(cells[fg])[::-1]
+    if values.size == 0:
+        return cells
+    t = float(values[min(values.size - 1, max(0, int(round(share * values.size)) - 1))])
+    t = min(max(t, EPS), 1.0 - EPS)
+    return np.where(cells >= t, 0.5 + 0.5 * (cells - t) / (1.0 - t), 0.5 * cells / t).astype(np.float32)
+
+
 # ------------------------------------------------------------------------------------------------- CRF
 def dense_crf(image: np.ndarray, prob: np.ndarray, iterations: int = 5, gauss_sxy: float = 3.0,
               gauss_compat: float = 3.0, bilateral_sxy: float = 5.0, bilateral_srgb: float = 13.0,
@@ -311,7 +359,12 @@ class AffCorrsMatcher(BackboneMatcherBase):
     probabilities are divided by their maximum (the best-matching region becomes certain) unless that
     maximum is below ``min_peak`` (then: no match). ``threshold``: minimum cell probability for the mask when
     ``crf`` is False. ``crf_params``: keyword arguments of :func:`dense_crf`. ``score`` = the peak cell
-    probability times the mean CRF foreground marginal over the mask.
+    probability times the mean CRF foreground marginal over the mask. ``context_radii`` / ``context_weight``:
+    every cell's descriptor is extended with the object-masked mean descriptor of its (2r + 1)² neighbourhood
+    for each radius r (feature cells), weighted by ``context_weight`` (:func:`context_descriptors`; ``()`` or 0
+    → plain AffCorrs descriptors). ``area_prior``: after normalising, the cell probabilities are remapped
+    (:func:`rescale_to_share`) so that about ``area_prior`` × the demo part's share of the demo object's cells
+    lies above 0.5 before the CRF (0 → off; meaningful when ``demo_object_mask`` is given).
     """
 
     def __init__(
@@ -335,6 +388,9 @@ class AffCorrsMatcher(BackboneMatcherBase):
         normalise: bool = True,
         forward_over_cells: bool = False,
         min_peak: float = 0.05,
+        context_radii: tuple[int, ...] | list[int] = (1, 3),
+        context_weight: float = 2.0,
+        area_prior: float = 1.5,
         seed: int = 0,
         device: str | None = None,
     ) -> None:
@@ -349,6 +405,13 @@ class AffCorrsMatcher(BackboneMatcherBase):
             value = locals()[name]
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"AffCorrsMatcher: {name} must be a positive number, got {value!r}")
+        radii = tuple(context_radii) if isinstance(context_radii, (list, tuple)) else (None,)
+        if any(isinstance(r, bool) or not isinstance(r, int) or r < 1 for r in radii):
+            raise ValueError(f"AffCorrsMatcher: context_radii must be ints >= 1 (feature cells), got {context_radii!r}")
+        if not (np.isfinite(context_weight) and context_weight >= 0):
+            raise ValueError(f"AffCorrsMatcher: context_weight must be a non-negative number, got {context_weight!r}")
+        if not (np.isfinite(area_prior) and area_prior >= 0):
+            raise ValueError(f"AffCorrsMatcher: area_prior must be a non-negative factor (0 = off), got {area_prior!r}")
         if not 0 < threshold < 1:
             raise ValueError(f"AffCorrsMatcher: threshold must lie in (0, 1), got {threshold!r}")
         self.n_part_clusters, self.n_rest_clusters = n_part_clusters, n_rest_clusters
@@ -361,6 +424,8 @@ class AffCorrsMatcher(BackboneMatcherBase):
         self.threshold = float(threshold)
         self.normalise, self.min_peak = bool(normalise), float(min_peak)
         self.forward_over_cells = bool(forward_over_cells)
+        self.context_radii, self.context_weight = radii, float(context_weight)
+        self.area_prior = float(area_prior)
         self.seed = int(seed)
 
     @classmethod
@@ -373,12 +438,17 @@ class AffCorrsMatcher(BackboneMatcherBase):
                 "n_target_bg_clusters": self.n_target_bg_clusters, "temp_forward": self.temp_forward,
                 "temp_backward": self.temp_backward, "backward_share": self.backward_share, "crf": self.crf,
                 "crf_iterations": self.crf_iterations, "crf_params": self.crf_params, "threshold": self.threshold,
-                "normalise": self.normalise, "forward_over_cells": self.forward_over_cells, "min_peak": self.min_peak, "seed": self.seed}
+                "normalise": self.normalise, "forward_over_cells": self.forward_over_cells, "min_peak": self.min_peak,
+                "context_radii": list(self.context_radii), "context_weight": self.context_weight,
+                "area_prior": self.area_prior, "seed": self.seed}
 
     def cell_probabilities(self, pair: PreparedPair) -> np.ndarray:
         """(h2, w2) probability that each novel cell belongs to the demo part (cyclic cluster scoring)."""
-        C = pair.demo_feats.shape[-1]
-        demo, novel = pair.demo_feats.reshape(-1, C), pair.novel_feats.reshape(-1, C)
+        demo_feats = context_descriptors(pair.demo_feats, pair.demo_part | pair.demo_rest, self.context_radii,
+                                         self.context_weight)
+        novel_feats = context_descriptors(pair.novel_feats, pair.novel_fg, self.context_radii, self.context_weight)
+        C = demo_feats.shape[-1]
+        demo, novel = demo_feats.reshape(-1, C), novel_feats.reshape(-1, C)
         dev = demo.device
 
         def m(a: np.ndarray) -> torch.Tensor:
@@ -416,6 +486,9 @@ class AffCorrsMatcher(BackboneMatcherBase):
             return self.empty(novel_image)
         if self.normalise:
             cells = cells / peak
+        if self.area_prior > 0:  # the part keeps about its demo share of the object (times area_prior)
+            demo_share = pair.demo_part.sum() / max(int((pair.demo_part | pair.demo_rest).sum()), 1)
+            cells = rescale_to_share(cells, pair.novel_fg, min(1.0, self.area_prior * float(demo_share)))
         H, W = novel_image.shape[:2]
         prob = cells_to_image(cells, pair.novel_crop, self.backbone.patch_size, self.backbone.stride, (H, W))
         prob = np.clip(prob, 0.0, 1.0)
