@@ -23,7 +23,7 @@ Method (re-implemented from the paper's description, current libraries, CPU or G
 
 Measured (``benchmarks/part_matcher_iou.py --pairs 10``, one training-family demo → 10 novel test-family
 pour pairs, object masks given, 2-core CPU, 0.4 s per match): mean IoU 0.146 (manipulator 0.153,
-manipulandum 0.140); plain AffCorrs (``context_weight=0, area_prior=0``) ≈ 0.11; ``nearest_neighbor``
+manipulandum 0.140); plain AffCorrs (``context_weight=0, area_prior=0``) 0.133; ``nearest_neighbor``
 0.073; predicting the whole object 0.143 — far from a useful transfer. Where the demo view shows the RoI's
 side (the manipulator's handle on the same image side as in the demo) the manipulator IoU is 0.39–0.51;
 elsewhere the RoI lies on a side of the mug whose surface the demo never shows (e.g. the back rim's inner
