@@ -2,13 +2,14 @@
 
 1. generate a training mug pair and record one pouring demonstration (PyBullet, 640×480 RGB-D);
 2. find its regions of interaction (``closest_contact``, eq 1–3, poses from the ``ground_truth`` tracker)
-   and the table normal (world up); with ``--model-features``, lift the backbone's features onto the points;
+   and the table normal (world up); lift the backbone's features onto the points (``--no-model-features``:
+   geometry only);
 3. fit the cross-pose model on that single pair (every step: A turned and the whole scene yawed about the
    up direction, random shifts);
 4. on a novel pair of *test-family* mugs, transfer the regions (part matcher on the backbone's features, or
-   the oracle's regions with ``--novel-roi oracle``), predict the pouring pose, re-estimate the regions at
-   the predicted pose and predict again (``--reestimate`` rounds), remove interpenetration (refinement),
-   and run the pouring simulation;
+   the oracle's regions with ``--novel-roi oracle``), predict the pouring pose (optionally re-estimating the
+   regions at the predicted pose and predicting again, ``--reestimate N``), remove interpenetration
+   (refinement), and run the pouring simulation;
 5. write ``prediction.png`` / ``prediction.json`` / ``result.json`` in the run folder, print one line.
 """
 
@@ -232,10 +233,11 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"feature backbone (default {defaults.backbone})")
     parser.add_argument("--model", default=defaults.model, help="cross-pose model plugin")
     parser.add_argument("--part-matcher", default=defaults.part_matcher, help="part matcher plugin")
-    parser.add_argument("--model-features", action=argparse.BooleanOptionalAction, default=False,
-                        help="also feed the backbone's features to the cross-pose model, as the paper does "
-                             "(default off: measured to generalise worse to novel views, see the README; the "
-                             "backbone always drives the part matcher)")
+    parser.add_argument("--model-features", action=argparse.BooleanOptionalAction,
+                        default=defaults.model_features,
+                        help="feed the backbone's features to the cross-pose model, as the paper does (default "
+                             "on; --no-model-features: geometry only, the backbone then only drives the part "
+                             "matcher)")
     parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default=defaults.novel_roi,
                         help="regions on the novel pair: transferred by the part matcher, or the oracle's")
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
