@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from semcorr.inference import mask_iou
 from semcorr.paths import atomic_write_text
 
 ROLES = ("manipulator", "manipulandum")
@@ -59,12 +60,6 @@ def make_case(family: str, index_a: int, index_b: int, seed: int, asset_dir: str
                    {"manipulator": roi.mask_a, "manipulandum": roi.mask_b})
 
 
-def iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    """Intersection over union of two (H, W) bool masks (1.0 when both are empty)."""
-    union = np.logical_or(pred, truth).sum()
-    return float(np.logical_and(pred, truth).sum() / union) if union else 1.0
-
-
 def transfer(matcher, demo: RoICase, novel: RoICase, role: str) -> dict:
     """Transfer ``demo``'s RoI of ``role`` onto ``novel``; IoU against ``novel``'s own RoI."""
     t0 = time.perf_counter()
@@ -72,7 +67,7 @@ def transfer(matcher, demo: RoICase, novel: RoICase, role: str) -> dict:
                            novel.object_masks[role])
     truth = novel.roi_masks[role]
     hit = float(np.logical_and(result.mask, truth).sum())
-    return {"iou": iou(result.mask, truth), "score": float(result.score),
+    return {"iou": mask_iou(result.mask, truth), "score": float(result.score),
             "precision": hit / max(1, int(result.mask.sum())), "recall": hit / max(1, int(truth.sum())),
             "pred_pixels": int(result.mask.sum()), "true_pixels": int(novel.roi_masks[role].sum()),
             "seconds": time.perf_counter() - t0}
@@ -101,7 +96,7 @@ def run(matchers: dict, train_pair=(0, 1), n_pairs: int = 5, seed: int = 0, asse
             whole, truth = novel.object_masks[role], novel.roi_masks[role]
             hit = float(np.logical_and(whole, truth).sum())
             rows.append({"matcher": "whole_object (reference)", "novel": novel.name, "role": role,
-                         "iou": iou(whole, truth), "score": 1.0, "precision": hit / max(1, int(whole.sum())),
+                         "iou": mask_iou(whole, truth), "score": 1.0, "precision": hit / max(1, int(whole.sum())),
                          "recall": hit / max(1, int(truth.sum())), "pred_pixels": int(whole.sum()),
                          "true_pixels": int(truth.sum()), "seconds": 0.0})
     summary = {}

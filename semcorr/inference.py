@@ -176,6 +176,7 @@ def reestimate_regions(
     iterations: int = 1,
     feature_cache_dir: Any = None,
     up: np.ndarray | None = None,
+    clouds: tuple[ObjectCloud, ObjectCloud] | None = None,
 ) -> tuple[Prediction, list[dict[str, Any]]]:
     """Predict, then re-estimate the regions of interaction at the predicted pose and predict again.
 
@@ -185,19 +186,23 @@ def reestimate_regions(
     A at its observed pose and at the predicted goal), giving regions consistent with that prediction, and
     the model predicts again from them, ``iterations`` times (0 = a single prediction). Returns the last
     prediction and, per round, the overlap (IoU, 2-D masks) between the regions used and the re-estimated
-    ones: near 1 means the prediction reproduces its own input regions.
+    ones: near 1 means the prediction reproduces its own input regions. ``clouds``: the scene's whole
+    observed clouds (A, B) when the caller has them already (else they are back-projected here).
     """
     if iterations < 0:
         raise ValueError(f"reestimate_regions: iterations must be >= 0, got {iterations}")
-    full_a = cloud_from_scene(scene, scene.mask_a, None)
-    full_b = cloud_from_scene(scene, scene.mask_b, None)
     pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up)
     rounds: list[dict[str, Any]] = []
+    if iterations == 0:
+        pred.info["reestimation"] = rounds
+        return pred, rounds
+    up = np.asarray(pred.info["up"], np.float64)  # the table plane is fitted once, not every round
+    full_a, full_b = clouds or (cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None))
     for _ in range(iterations):
         roi = roi_estimator.estimate(full_a, full_b, np.stack([np.eye(4), pred.T_goal_from_observed]),
                                      scene.frame.depth.shape)
         mask_a, mask_b = roi.mask_a & scene.mask_a, roi.mask_b & scene.mask_b
-        rounds.append({"iou_a": _iou(mask_a, pred.regions.mask_a), "iou_b": _iou(mask_b, pred.regions.mask_b),
+        rounds.append({"iou_a": mask_iou(mask_a, pred.regions.mask_a), "iou_b": mask_iou(mask_b, pred.regions.mask_b),
                        "points_a": int(mask_a.sum()), "points_b": int(mask_b.sum())})
         if mask_a.sum() < 32 or mask_b.sum() < 32:  # the prediction left the objects apart: keep it
             break
@@ -207,6 +212,7 @@ def reestimate_regions(
     return pred, rounds
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two (H, W) bool masks (1.0 when both are empty)."""
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0

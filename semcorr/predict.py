@@ -111,9 +111,10 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             scene = segment_scene(scene, seg_backbone, *demo_features)
             masks_from = "plane_cluster"
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
-        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, ns.reestimate)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
+        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, ns.reestimate,
+                                           clouds=(full_a, full_b))
         refinement: dict[str, Any] | None = None
         if ns.refine:
             refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()

@@ -276,16 +276,16 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         scene = ws.scene(j)
         try:
             regions = ws.regions(chosen[0], j)
+            full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.reestimate,
-                                              feature_cache_dir=ws.feature_cache)
+                                              feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b))
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
             progress.advance(bar)
             continue
-        full_a, full_b = ws.full_clouds(j)
-        detail = {"scene": scene.name, "reestimation": rounds, **pose_error(pred.T_goal_from_observed, observed_to_oracle_goal(scene),
-                                                    full_a.points)}
+        detail = {"scene": scene.name, "reestimation": rounds,
+                  **pose_error(pred.T_goal_from_observed, observed_to_oracle_goal(scene), full_a.points)}
         if cfg.refine:
             ref = refine_prediction(pred, full_a.points, full_b.points)
             detail["refine_mm"] = round(1000 * ref.distance, 1)
@@ -310,17 +310,15 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
 
 def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -> dict[str, float]:
     """Distance of a predicted goal motion from the oracle's (both (4, 4), camera frame) before any
-    refinement: rotation angle (deg) and distance (mm) between A's observed centroid ((N, 3) metres) moved
-    by each."""
-    from scipy.spatial.transform import Rotation
+    refinement, as ``CrossPoseModule.pose_errors`` measures it: rotation angle (deg) and distance (mm)
+    between A's observed centroid ((N, 3) metres) moved by each."""
+    import torch
 
-    from semcorr.geometry import transform_points
+    from semcorr.model.module import CrossPoseModule
 
-    R = np.asarray(T_pred)[:3, :3] @ np.asarray(T_oracle)[:3, :3].T
-    c = np.asarray(points_a, np.float64).mean(0, keepdims=True)
-    d = transform_points(np.asarray(T_pred, np.float64), c) - transform_points(np.asarray(T_oracle, np.float64), c)
-    return {"rot_err_deg": round(float(np.degrees(Rotation.from_matrix(R).magnitude())), 2),
-            "trans_err_mm": round(1000 * float(np.linalg.norm(d)), 1)}
+    rot, trans = CrossPoseModule.pose_errors(*(torch.as_tensor(np.asarray(x, np.float64))[None]
+                                              for x in (T_pred, T_oracle, points_a)))
+    return {"rot_err_deg": round(float(rot[0]), 2), "trans_err_mm": round(float(trans[0]), 1)}
 
 
 def oracle_success(ws: Workspace) -> dict[str, Any]:

@@ -188,11 +188,11 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     else:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
-    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, cfg.reestimate)
-    full_a = cloud_from_scene(scene, scene.mask_a, None)
+    full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
+    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, cfg.reestimate,
+                                       clouds=(full_a, full_b))
     refinement = None
     if cfg.refine:
-        full_b = cloud_from_scene(scene, scene.mask_b, None)
         refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
     lap(f"transfer regions ({regions.source}) + predict{' + refine' if cfg.refine else ''}", t0)
 

@@ -52,18 +52,23 @@ class CrossPoseModule(L.LightningModule):
         self._val_errors: list[torch.Tensor] = []
 
     # ------------------------------------------------------------------ normalisation
-    def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor, up: torch.Tensor | None = None):
-        """(B, N, 3), (B, M, 3) metres (and (B, 3) world-up directions in their frame) → the clouds in the
+    def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor, up: torch.Tensor):
+        """(B, N, 3), (B, M, 3) metres and (B, 3) world-up directions in their frame → the clouds in the
         normalised frame ``p_n = R_up (p - c) / s`` and that frame ``(c, R_up)``: c (B, 1, 3) is B's
-        centroid, R_up (B, 3, 3) turns ``up`` onto +z (identity when ``up`` is None)."""
+        centroid, R_up (B, 3, 3) turns ``up`` onto +z."""
         centre = points_b.mean(dim=1, keepdim=True)
         s = self.hparams.length_scale
-        if up is None:
-            R_up = torch.eye(3, dtype=points_a.dtype, device=points_a.device).expand(points_a.shape[0], 3, 3)
-        else:
-            R_up = rotation_to_z(up.to(points_a.dtype))
+        R_up = rotation_to_z(up.to(points_a.dtype))
         return ((points_a - centre) @ R_up.transpose(1, 2) / s, (points_b - centre) @ R_up.transpose(1, 2) / s,
                 (centre, R_up))
+
+    def _up(self, up, batch: int) -> torch.Tensor:
+        """(batch, 3) float32 up directions on the module's device from (3,) / (batch, 3) numpy or torch
+        (``up_axis`` when None)."""
+        if up is None:
+            up = self.hparams.up_axis
+        up = torch.as_tensor(np.asarray(up, np.float32) if not torch.is_tensor(up) else up)
+        return up.to(self.device, torch.float32).reshape(-1, 3).expand(batch, 3)
 
     def _to_normalised_T(self, T: torch.Tensor, frame) -> torch.Tensor:
         """(B, 4, 4) metric transform → the same motion in the normalised frame:
@@ -92,10 +97,7 @@ class CrossPoseModule(L.LightningModule):
 
     # ------------------------------------------------------------------ steps
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
-        up = batch.get("up")
-        if up is None:
-            up = torch.tensor(self.hparams.up_axis, dtype=torch.float32, device=self.device)
-            up = up.expand(batch["points_a"].shape[0], 3)
+        up = self._up(batch.get("up"), batch["points_a"].shape[0])
         pa, pb, frame = self._normalise(batch["points_a"], batch["points_b"], up)
         T_gt = batch["T_goal_from_start"].float()
         out = self.model(pa, batch["feats_a"], pb, batch["feats_b"])
@@ -154,11 +156,7 @@ class CrossPoseModule(L.LightningModule):
         was_training = self.training
         self.eval()
         try:
-            if up is None:
-                up = self.hparams.up_axis
-            up_t = torch.as_tensor(np.asarray(up, np.float32) if not torch.is_tensor(up) else up)
-            up_t = up_t.to(self.device, torch.float32).reshape(-1, 3).expand(pa.shape[0], 3)
-            pa_n, pb_n, frame = self._normalise(pa, pb, up_t)
+            pa_n, pb_n, frame = self._normalise(pa, pb, self._up(up, pa.shape[0]))
             out = self.model(pa_n, fa, pb_n, fb)
             T = self._to_metric_T(out.T_pred.double(), (frame[0].double(), frame[1].double()))
         finally:
