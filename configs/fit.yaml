@@ -19,6 +19,7 @@ data:
   batch_size: 8
   steps: 1000               # paper
   rotation: arbitrary
+  view_augment: 0.5         # back-face culling from a random second view (one demo view → other sides)
 trainer:
   accelerator: auto
   devices: 1

@@ -6,6 +6,16 @@ DEFAULT_MODEL = "semcorr"
 DEFAULT_ROI_ESTIMATOR = "closest_contact"
 DEFAULT_TRACKER = "ground_truth"
 #: rounds of re-estimating a novel scene's regions of interaction at the predicted pose
-#: (semcorr.inference.reestimate_regions); off by default: on simulated Mug-Pour it was neutral for the
-#: geometry-only model and hurt the feature model (see the README)
-DEFAULT_REESTIMATE = 0
+#: (semcorr.inference.reestimate_regions), by the model's input: on simulated Mug-Pour it raised the
+#: geometry-only model's success and lowered the feature model's (see the README)
+DEFAULT_REESTIMATE_GEOMETRY = 4
+DEFAULT_REESTIMATE_FEATURES = 0
+#: probability of the training-time view (back-face culling) augmentation per object and sample
+#: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
+#: on simulated Mug-Pour it doubled the success of oracle regions (see the README)
+DEFAULT_VIEW_AUGMENT = 0.5
+
+
+def default_reestimate(model_features: bool) -> int:
+    """Default re-estimation rounds for a model that does (True) or does not see point features."""
+    return DEFAULT_REESTIMATE_FEATURES if model_features else DEFAULT_REESTIMATE_GEOMETRY

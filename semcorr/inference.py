@@ -33,6 +33,14 @@ class NovelRegions:
     source: str = "given"
 
 
+def whole_object_regions(scene: Scene) -> NovelRegions:
+    """The scene's whole object masks as its regions of interaction: the start of region re-estimation
+    (:func:`reestimate_regions`) without a part matcher. Raises ``ValueError`` when a mask is missing."""
+    if scene.mask_a is None or scene.mask_b is None:
+        raise ValueError(f"scene {scene.name!r}: object masks are needed to start from the whole objects")
+    return NovelRegions(scene.mask_a.copy(), scene.mask_b.copy(), source="whole")
+
+
 @dataclass
 class Prediction:
     """``T_goal_from_observed``: (4, 4) camera-frame motion of the manipulator. ``roi_a``/``roi_b``: the

@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_REESTIMATE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, default_reestimate)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -46,14 +47,18 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--scene", required=True, nargs="+", help="novel scene directories (docs/data-format.md)")
     parser.add_argument("--out", default=None, help="output folder (default: next to each scene, predictions/)")
     parser.add_argument("--part-matcher", default="affcorrs", help="part matcher plugin")
+    parser.add_argument("--novel-roi", choices=("matcher", "whole"), default="matcher",
+                        help="first regions on each scene: transferred by the part matcher, or the whole objects "
+                             "(then use --reestimate N to narrow them to the regions of interaction)")
     parser.add_argument("--roi-estimator", default=DEFAULT_ROI_ESTIMATOR)
     parser.add_argument("--d-thres", type=float, default=0.03, help="contact threshold of the demo RoI, metres")
     parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement (default on)")
-    parser.add_argument("--reestimate", type=int, default=DEFAULT_REESTIMATE, metavar="N",
+    parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the regions at the predicted pose and predicting again "
-                             f"(default {DEFAULT_REESTIMATE}; 0 = the transferred regions only)")
+                             f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
+                             f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input)")
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
     return parser
 
@@ -76,7 +81,8 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     from rich.progress import track
 
     from semcorr.geometry import transform_points
-    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, transfer_regions
+    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, transfer_regions,
+                                   whole_object_regions)
     from semcorr.model.module import CrossPoseModule
     from semcorr.perception.io import load_demonstration, load_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -89,11 +95,11 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                          "which backbone made them (hparams.backbone); retrain with a current semcorr")
     backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
     demo = load_demonstration(ns.demo)
-    if ns.reestimate < 0:
+    if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
-    matcher = create_part_matcher(ns.part_matcher)
+    matcher = create_part_matcher(ns.part_matcher) if ns.novel_roi == "matcher" else None
     scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
     demo_features: tuple[np.ndarray, np.ndarray] | None = None
     written = []
@@ -110,10 +116,14 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                 demo_features = (whole_a.features, whole_b.features)
             scene = segment_scene(scene, seg_backbone, *demo_features)
             masks_from = "plane_cluster"
-        regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
+        if ns.novel_roi == "whole":
+            regions = whole_object_regions(scene)
+        else:
+            regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
-        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, ns.reestimate,
+        rounds = ns.reestimate if ns.reestimate is not None else default_reestimate(module.feature_dim > 0)
+        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
                                            clouds=(full_a, full_b))
         refinement: dict[str, Any] | None = None
         if ns.refine:
@@ -127,7 +137,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "frame": "camera (OpenCV: x right, y down, z forward), metres",
             "object_masks": masks_from,
             "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
-            "regions": {"source": regions.source, "score_manipulator": regions.score_a,
+            "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                         "score_manipulandum": regions.score_b},
             "reestimation": prediction.info.get("reestimation", []),
             "refinement": refinement,

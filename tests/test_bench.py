@@ -106,6 +106,6 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
 
 
 def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
-    for flag in (["--jobs", "0"], ["--reestimate", "-1"]):
+    for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err

@@ -21,8 +21,10 @@ def test_demo_writes_result_picture_and_checkpoint(tmp_path, capsys):
     assert (run / "model.ckpt").is_file() and (run / "demo" / "demo.json").is_file()
 
 
-def test_demo_rejects_zero_steps(capsys):
+@pytest.mark.parametrize("flags,message", [(["--steps", "0"], "--steps must be >= 1"),
+                                           (["--view-augment", "-0.1"], "--view-augment must be a probability")])
+def test_demo_rejects_bad_settings(capsys, flags, message):
     with pytest.raises(SystemExit) as err:
-        main(["demo", "--steps", "0"])
+        main(["demo", *flags])
     assert err.value.code == 2
-    assert "--steps must be >= 1" in capsys.readouterr().err
+    assert message in capsys.readouterr().err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -63,6 +64,31 @@ def test_predict_writes_json_png_and_ply(trained, capsys):
     assert picture is not None and picture.shape == (480, 640, 3)
     assert (out / "scene" / "manipulator_predicted.ply").read_text().startswith("ply\n")
     assert record["object_masks"] == "given"
+
+
+@pytest.mark.slow
+def test_predict_from_the_whole_objects_narrows_them_by_reestimation(trained):
+    """--novel-roi whole needs no part matcher: the first regions are the object masks, and each
+    re-estimation round replaces them by the predicted contact regions (smaller, inside the objects)."""
+    from semcorr.inference import whole_object_regions
+    from semcorr.perception.io import load_scene
+
+    out = trained / "out_whole"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "scene"), "--out", str(out), "--novel-roi", "whole", "--reestimate", "1",
+               "--part-matcher", "no_such_matcher"])  # never created when the regions are the whole objects
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    scene = load_scene(trained / "scene")
+    whole = whole_object_regions(scene)
+    assert whole.source == "whole" and (whole.mask_a == scene.mask_a).all()
+    rounds = record["reestimation"]
+    assert len(rounds) == 1 and 0.0 <= rounds[0]["iou_a"] <= 1.0
+    if rounds[0]["points_a"] >= 32 <= rounds[0]["points_b"]:
+        assert record["regions"]["source"] == "whole+reestimated"
+        assert record["roi_points"]["manipulator"] < int(scene.mask_a.sum())
+    with pytest.raises(ValueError, match="object masks are needed"):
+        whole_object_regions(replace(scene, mask_a=None))
 
 
 @pytest.mark.slow

@@ -118,6 +118,52 @@ def test_augmentation_keeps_the_interaction(rotation, scene_rotation):
     assert not torch.allclose(v1["T_goal_from_start"], batch["T_goal_from_start"][: len(v1["T_goal_from_start"])])
 
 
+def _hemisphere(n: int, rng) -> np.ndarray:
+    """(n, 3) points on the camera-facing half (z < 0.5) of a unit-radius sphere centred at z = 1 m."""
+    v = rng.normal(size=(4 * n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v[v[:, 2] < 0][:n]
+    return (v * 0.05 + [0, 0, 1.0]).astype(np.float32)
+
+
+def test_view_augmentation_keeps_points_a_second_camera_sees():
+    """view_augment=1: every sample draws only from the points whose (estimated, camera-oriented) normals
+    face some view direction with the configured elevation above the table; the interaction is kept."""
+    from semcorr.model.data import CrossPoseDataset, visible_rows
+
+    rng = np.random.default_rng(0)
+    pa, pb = _hemisphere(400, rng), _hemisphere(400, rng) + np.float32([0.2, 0, 0])
+    pair = TrainingPair(pa, np.zeros((400, 0), np.float32), pb, np.zeros((400, 0), np.float32), np.eye(4),
+                        up=np.array([0, -1.0, 0]))
+    ds = CrossPoseDataset([pair], 12, 3000, "upright", seed=3, up_axis=np.array([0, -1.0, 0]), view_augment=1.0,
+                          view_elevation_deg=(30.0, 60.0), view_min_keep=0.2)
+    outward = (pa - [0, 0, 1.0]) / 0.05  # true normals of the hemisphere (face the camera at the origin)
+    kept = []
+    for i in range(12):
+        s = ds[i]
+        rows = np.unique(s["index_a"].numpy())
+        kept.append(len(rows) / 400)
+        # one direction explains the kept rows: their mean true normal is a view 30–60° above the table
+        d = outward[rows].mean(0)
+        d /= np.linalg.norm(d)
+        elevation = np.degrees(np.arcsin(np.clip(d @ [0, -1.0, 0], -1, 1)))
+        assert 15 < elevation < 75, elevation
+        assert (outward[rows] @ d > -0.3).mean() > 0.9
+    assert 0.2 <= min(kept) and max(kept) < 0.8  # culling happened, never below view_min_keep
+    assert len({round(k, 3) for k in kept}) > 3  # directions differ between samples
+    # plain sampling keeps the whole cloud available
+    plain = CrossPoseDataset([pair], 1, 2000, "upright", seed=3, up_axis=np.array([0, -1.0, 0]))
+    assert len(np.unique(plain[0]["index_a"].numpy())) > 380
+    # visible_rows: the most facing rows when too few face the view
+    normals = np.array([[0, 0, -1.0], [0, 0, -1.0], [0, 0, 1.0], [0.6, 0, 0.8]])
+    np.testing.assert_array_equal(visible_rows(normals, np.array([0, 0, 1.0]), 0.25), [2, 3])
+    np.testing.assert_array_equal(visible_rows(normals, np.array([1.0, 0, 0]), 0.75), [0, 1, 3])
+    with pytest.raises(ValueError, match="view_augment"):
+        CrossPoseDataset([pair], 1, 8, "upright", 0, np.array([0, -1.0, 0]), view_augment=1.5)
+    with pytest.raises(ValueError, match="view_elevation_deg"):
+        CrossPoseDataset([pair], 1, 8, "upright", 0, np.array([0, -1.0, 0]), view_elevation_deg=(60.0, 30.0))
+
+
 # ---------------------------------------------------------------------------- losses
 def test_losses_zero_for_perfect_prediction_and_weighted():
     g = torch.Generator().manual_seed(0)

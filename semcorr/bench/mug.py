@@ -28,7 +28,8 @@ import numpy as np
 
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score,
                                    rack_score)
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_REESTIMATE
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
+                              DEFAULT_VIEW_AUGMENT, default_reestimate)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -75,6 +76,8 @@ class Profile:
     batch_size: int = 8
     num_points: int = 256
     lr: float = 1e-4
+    #: training-time view augmentation (CrossPoseDataset.view_augment)
+    view_augment: float = DEFAULT_VIEW_AUGMENT
     #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
     model_kwargs: dict = field(default_factory=lambda: {
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
@@ -104,13 +107,18 @@ class BenchConfig:
     profile: Profile = field(default_factory=Profile)
     quick: bool = False
     refine: bool = True
-    reestimate: int = DEFAULT_REESTIMATE
+    #: re-estimation rounds for every method; None = each method's default (semcorr.defaults.default_reestimate)
+    reestimate: int | None = None
     novel_roi: str = "matcher"
     roi_estimator: str = "closest_contact"
     d_thres: float = 0.03
     tracker: str = "ground_truth"
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
+
+    def rounds(self, method: str) -> int:
+        """Region re-estimation rounds used for ``method``."""
+        return self.reestimate if self.reestimate is not None else default_reestimate(METHODS[method].features)
 
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed."""
@@ -121,9 +129,9 @@ class BenchConfig:
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
             "backbone": p.backbone if METHODS[method].features else None,
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
-            "matcher": None if self.novel_roi == "oracle" else [p.part_matcher, p.part_matcher_kwargs, p.backbone],
-            "novel_roi": self.novel_roi, "refine": self.refine, "reestimate": self.reestimate, "steps": p.steps, "batch_size": p.batch_size,
-            "num_points": p.num_points, "lr": p.lr, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
+            "matcher": None if self.novel_roi in ("oracle", "whole") else [p.part_matcher, p.part_matcher_kwargs, p.backbone],
+            "novel_roi": self.novel_roi, "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
+            "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
             "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
         }
@@ -220,11 +228,14 @@ class Workspace:
         return self._get(("scene", j), lambda: make(*self.test_pool[j], seed=1000 + j, config=self.sim_config))
 
     def regions(self, demo_index: int, j: int):
-        """RoI masks on test scene ``j``: the oracle's, or transferred from training demo ``demo_index``."""
-        from semcorr.inference import transfer_regions
+        """RoI masks on test scene ``j``: the oracle's, the whole objects, or transferred from training demo
+        ``demo_index``."""
+        from semcorr.inference import transfer_regions, whole_object_regions
 
         if self.cfg.novel_roi == "oracle":
             return self._get(("oracle_regions", j), lambda: oracle_regions(self.scene(j), self.roi_estimator))
+        if self.cfg.novel_roi == "whole":
+            return whole_object_regions(self.scene(j))
         demo = self.demo(demo_index)
         return self._get(("regions", demo_index, j), lambda: transfer_regions(
             self.matcher(), demo.frames[0].color, self.roi(demo_index), (demo.mask_a, demo.mask_b), self.scene(j)))
@@ -261,7 +272,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                         steps=p.steps,
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
-                        model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting)
+                        model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
+                        view_augment=p.view_augment)
     t_train = time.perf_counter()
     module, _ = fit_pairs(pairs, one, run_dir)
     t_train = time.perf_counter() - t_train
@@ -277,7 +289,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         try:
             regions = ws.regions(chosen[0], j)
             full_a, full_b = ws.full_clouds(j)
-            pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.reestimate,
+            pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b))
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
@@ -342,6 +354,13 @@ def summarise(per_seed: list[float]) -> dict[str, Any]:
     return {"mean": float(x.mean()), "stderr": stderr, "per_seed": [float(v) for v in x]}
 
 
+def _rounds_text(cfg: BenchConfig) -> str:
+    if cfg.reestimate is not None:
+        return f"{cfg.reestimate} rounds"
+    return (f"{DEFAULT_REESTIMATE_GEOMETRY} rounds for geometry-only models, {DEFAULT_REESTIMATE_FEATURES} for "
+            "models with feature input")
+
+
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
     import matplotlib
@@ -354,7 +373,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, novel RoI: {cfg.novel_roi}, "
-             f"re-estimated regions: {cfg.reestimate} rounds, refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"re-estimated regions: {_rounds_text(cfg)}, refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
@@ -469,7 +488,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
-        "quick": cfg.quick, "refine": cfg.refine, "reestimate": cfg.reestimate, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
+        "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "oracle": oracle, "runs": {"trained": trained, "resumed": done},
@@ -495,12 +514,17 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
-    parser.add_argument("--reestimate", type=int, default=DEFAULT_REESTIMATE, metavar="N",
-                        help="rounds of re-estimating the test regions at the predicted pose (0 = none; "
-                             f"default {DEFAULT_REESTIMATE})")
-    parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default="matcher",
-                        help="regions on the test pairs: transferred by the part matcher, or the oracle's")
+    parser.add_argument("--reestimate", type=int, default=None, metavar="N",
+                        help="rounds of re-estimating the test regions at the predicted pose, for every method (0 = "
+                             f"none; default {DEFAULT_REESTIMATE_GEOMETRY} for geometry-only methods, "
+                             f"{DEFAULT_REESTIMATE_FEATURES} for methods with feature input)")
+    parser.add_argument("--novel-roi", choices=("matcher", "oracle", "whole"), default="matcher",
+                        help="regions on the test pairs: transferred by the part matcher, the oracle's, or the "
+                             "whole objects (narrowed by --reestimate N)")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the profile's)")
+    parser.add_argument("--view-augment", type=float, default=None, metavar="P",
+                        help="probability of the training-time view augmentation per object (default: the "
+                             f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
     ns = parser.parse_args(argv)
@@ -511,7 +535,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     if unknown or not methods:
         raise ValueError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
                          f"valid: {', '.join(METHODS)}")
-    if ns.reestimate < 0:
+    if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
         raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
@@ -523,6 +547,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if ns.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {ns.steps}")
         profile.steps = ns.steps
+    if ns.view_augment is not None:
+        if not 0.0 <= ns.view_augment <= 1.0:
+            raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
+        profile.view_augment = ns.view_augment
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, reestimate=ns.reestimate, novel_roi=ns.novel_roi,

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_REESTIMATE, DEFAULT_ROI_ESTIMATOR,
-                              DEFAULT_TRACKER)
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR,
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, default_reestimate)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -40,10 +40,11 @@ class OneShotConfig:
     d_thres: float = 0.03
     tracker: str = DEFAULT_TRACKER
     part_matcher: str = "affcorrs"
-    #: feed the backbone's features to the cross-pose model (the paper's semantic input); False = the model
-    #: sees geometry only and the backbone serves the part matcher (measured better on novel views)
-    model_features: bool = True
-    novel_roi: str = "matcher"  # "matcher" or "oracle"
+    #: feed the backbone's features to the cross-pose model (the paper's semantic input); False (default) = the
+    #: model sees geometry only and the backbone serves the part matcher: measured far better on novel mugs
+    #: (README, "What the demo does")
+    model_features: bool = False
+    novel_roi: str = "matcher"  # "matcher", "oracle" or "whole" (the whole objects, narrowed by reestimate)
     steps: int = 1000
     batch_size: int = 8
     #: the CPU profile: a 128-wide model on 256 points per object trains 1000 steps in ~4 min on 2 cores;
@@ -54,11 +55,14 @@ class OneShotConfig:
     #: training-time feature corruption (see CrossPoseDataset)
     feature_dropout: float = 0.0
     feature_noise: float = 0.0
+    #: probability of the training-time view (back-face) augmentation per object (see CrossPoseDataset)
+    view_augment: float = DEFAULT_VIEW_AUGMENT
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
     #: rounds of re-estimating the novel regions at the predicted pose (semcorr.inference.reestimate_regions)
-    reestimate: int = DEFAULT_REESTIMATE
+    #: None = the default for the model's input (semcorr.defaults.default_reestimate)
+    reestimate: int | None = None
 
 
 def _log(message: str) -> None:
@@ -126,7 +130,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     # normal, so one demonstration covers every yaw of the pair and of the camera
     data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed,
                                rotation=cfg.setting, scene_rotation="upright",
-                               feature_dropout=cfg.feature_dropout, feature_noise=cfg.feature_noise)
+                               feature_dropout=cfg.feature_dropout, feature_noise=cfg.feature_noise,
+                               view_augment=cfg.view_augment)
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
@@ -145,7 +150,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
 def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     import cv2
 
-    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, transfer_regions
+    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, transfer_regions,
+                                   whole_object_regions)
     from semcorr.model.demo_data import pair_from_roi
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -185,16 +191,20 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     if cfg.novel_roi == "oracle":
         regions = oracle_regions(scene, roi_estimator)
+    elif cfg.novel_roi == "whole":
+        regions = whole_object_regions(scene)
     else:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
-    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, cfg.reestimate,
+    rounds = cfg.reestimate if cfg.reestimate is not None else default_reestimate(cfg.model_features)
+    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
                                        clouds=(full_a, full_b))
     refinement = None
     if cfg.refine:
         refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
-    lap(f"transfer regions ({regions.source}) + predict{' + refine' if cfg.refine else ''}", t0)
+    lap(f"regions ({regions.source}) + predict{f' + {rounds} re-estimation rounds' if rounds else ''}"
+        f"{' + refine' if cfg.refine else ''}", t0)
 
     t0 = time.perf_counter()
     result = pour_score(scene, prediction.T_goal_from_observed)
@@ -210,7 +220,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         "T_goal_from_observed": prediction.T_goal_from_observed.tolist(),
         "frame": "camera (OpenCV: x right, y down, z forward), metres",
         "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
-        "regions": {"source": regions.source, "score_manipulator": regions.score_a,
+        "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                     "score_manipulandum": regions.score_b},
         "reestimation": prediction.info.get("reestimation", []),
         "refinement": refinement,
@@ -218,6 +228,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     summary = {
         "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
         "model_input": f"geometry + {cfg.backbone} features" if cfg.model_features else "geometry",
+        "reestimate_rounds": rounds,
         "oracle_success": oracle.success, "config": asdict(cfg), "checkpoint": str(ckpt),
         "timings_s": timings, "seconds": round(time.perf_counter() - t_start, 1), "result": line,
     }
@@ -236,27 +247,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model-features", action=argparse.BooleanOptionalAction,
                         default=defaults.model_features,
                         help="feed the backbone's features to the cross-pose model, as the paper does (default "
-                             "on; --no-model-features: geometry only, the backbone then only drives the part "
-                             "matcher)")
-    parser.add_argument("--novel-roi", choices=("matcher", "oracle"), default=defaults.novel_roi,
-                        help="regions on the novel pair: transferred by the part matcher, or the oracle's")
+                             "off: the model sees geometry only and the backbone drives the part matcher; "
+                             "measured better on novel mugs)")
+    parser.add_argument("--novel-roi", choices=("matcher", "oracle", "whole"), default=defaults.novel_roi,
+                        help="regions on the novel pair: transferred by the part matcher, the oracle's, or the "
+                             "whole objects (narrowed by --reestimate N)")
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
     parser.add_argument("--d-thres", type=float, default=defaults.d_thres, help="contact threshold, metres")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--paper-size", action="store_true",
                         help="the paper's model size (512 wide) on 512 points: for GPUs (~1.8 h of training on 2 CPU cores)")
-    parser.add_argument("--reestimate", type=int, default=defaults.reestimate, metavar="N",
-                        help="rounds of re-estimating the novel regions at the predicted pose (0 = none)")
+    parser.add_argument("--reestimate", type=int, default=None, metavar="N",
+                        help="rounds of re-estimating the novel regions at the predicted pose (0 = none; default "
+                             "4 for a geometry-only model, 0 with --model-features)")
+    parser.add_argument("--view-augment", type=float, default=defaults.view_augment, metavar="P",
+                        help="probability of the training-time view augmentation per object (0 = off; "
+                             f"default {defaults.view_augment})")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
                         help="collision-free refinement of the predicted pose (default on)")
     ns = parser.parse_args(argv)
     if ns.steps < 1:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
-    if ns.reestimate < 0:
+    if ns.reestimate is not None and ns.reestimate < 0:
         parser.error(f"--reestimate must be >= 0, got {ns.reestimate}")
+    if not 0.0 <= ns.view_augment <= 1.0:
+        parser.error(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
     cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
                         steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine,
-                        reestimate=ns.reestimate, model_features=ns.model_features)
+                        reestimate=ns.reestimate, model_features=ns.model_features,
+                        view_augment=ns.view_augment)
     if ns.paper_size:
         cfg.model_kwargs, cfg.num_points = {}, 512
     run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")

@@ -142,6 +142,27 @@ def _rotation(rng: np.random.Generator, mode: str, up_axis: np.ndarray) -> np.nd
     return Rotation.from_rotvec(rng.uniform(-np.pi, np.pi) * up_axis).as_matrix()
 
 
+def _view_direction(rng: np.random.Generator, up: np.ndarray, elevation_deg: tuple[float, float]) -> np.ndarray:
+    """(3,) unit direction towards a random camera: uniform azimuth about ``up``, elevation above the
+    horizontal plane uniform in ``elevation_deg``."""
+    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    az, el = rng.uniform(-np.pi, np.pi), np.deg2rad(rng.uniform(*elevation_deg))
+    return np.cos(el) * (np.cos(az) * e1 + np.sin(az) * e2) + np.sin(el) * up
+
+
+def visible_rows(normals: np.ndarray, view: np.ndarray, min_keep: float) -> np.ndarray:
+    """Rows of an (N, 3) unit-normal cloud facing the (3,) ``view`` direction (``n · view > 0``), or
+    the ``ceil(min_keep · N)`` most facing rows when fewer face it; sorted row indices (K,)."""
+    score = normals @ view
+    rows = np.flatnonzero(score > 0)
+    need = int(np.ceil(min_keep * len(score)))
+    if len(rows) < need:
+        rows = np.sort(np.argsort(-score, kind="stable")[:need])
+    return rows
+
+
 def _about(R: np.ndarray, centre: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """4×4 transform rotating by R about ``centre`` then translating by ``shift``."""
     T = np.eye(4)
@@ -162,6 +183,13 @@ class CrossPoseDataset(Dataset):
     (``scene_rotation``: ``"none"``, ``"upright"`` = yaw about up, or ``"arbitrary"``) and shifted by
     N(0, ``translation_std``); the ground truth recomputed. The up direction is the pair's ``up`` when
     known, else ``up_axis``; yaws leave it unchanged (an arbitrary scene rotation turns it too).
+
+    ``view_augment``: probability, per object and sample, of keeping only the points a second camera
+    would also see (back-face culling): normals are estimated once per pair and oriented towards the
+    pair frame's origin (the demo camera), a view direction is drawn at a uniform azimuth about up and an
+    elevation in ``view_elevation_deg`` (degrees), and the points whose normals face away are dropped
+    (at least ``view_min_keep`` of them are kept, the most facing). A single demo view then stands in
+    for the other sides a novel scene's camera sees of the same parts.
     Returns a dict of float32 tensors ``points_a`` (N, 3), ``feats_a`` (N, C), ``points_b``, ``feats_b``,
     ``T_goal_from_start`` (4, 4), ``up`` (3,), and int64 ``index_a``/``index_b``: which rows were drawn.
     """
@@ -178,7 +206,18 @@ class CrossPoseDataset(Dataset):
         scene_rotation: str = "upright",
         feature_dropout: float = 0.0,
         feature_noise: float = 0.0,
+        view_augment: float = 0.0,
+        view_elevation_deg: tuple[float, float] = (25.0, 65.0),
+        view_min_keep: float = 0.3,
     ) -> None:
+        if not 0.0 <= view_augment <= 1.0:
+            raise ValueError(f"CrossPoseDataset: view_augment must be in [0, 1], got {view_augment}")
+        if not 0.0 < view_min_keep <= 1.0:
+            raise ValueError(f"CrossPoseDataset: view_min_keep must be in (0, 1], got {view_min_keep}")
+        lo, hi = view_elevation_deg
+        if not -90.0 <= lo <= hi <= 90.0:
+            raise ValueError(f"CrossPoseDataset: view_elevation_deg must be (low, high) within [-90, 90] degrees, "
+                             f"got {tuple(view_elevation_deg)}")
         if not 0.0 <= feature_dropout <= 1.0:
             raise ValueError(f"CrossPoseDataset: feature_dropout must be in [0, 1], got {feature_dropout}")
         if feature_noise < 0:
@@ -191,6 +230,30 @@ class CrossPoseDataset(Dataset):
         self.rotation, self.seed, self.up_axis = rotation, seed, up_axis
         self.translation_std, self.scene_rotation = translation_std, scene_rotation
         self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
+        self.view_augment, self.view_elevation_deg = view_augment, (float(lo), float(hi))
+        self.view_min_keep = view_min_keep
+        self._normals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _pair_normals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unit normals (N, 3), (M, 3) of pair ``k``, oriented towards the frame's origin (computed once)."""
+        if k not in self._normals:
+            from semcorr.refine import RefineSettings, estimate_normals
+
+            pair, settings = self.pairs[k], RefineSettings()
+            self._normals[k] = tuple(  # type: ignore[assignment]
+                estimate_normals(p, settings) if len(p) >= 3 else np.zeros((len(p), 3))
+                for p in (pair.points_a, pair.points_b))
+        return self._normals[k]
+
+    def _rows(self, k: int, which: int, n: int, rng: np.random.Generator, up: np.ndarray) -> np.ndarray:
+        """``num_points`` row indices into object ``which`` (0 = A, 1 = B) of pair ``k`` with ``n`` points."""
+        candidates = None
+        if self.view_augment > 0 and rng.random() < self.view_augment:
+            normals = self._pair_normals(k)[which]
+            candidates = visible_rows(normals, _view_direction(rng, up, self.view_elevation_deg), self.view_min_keep)
+        if candidates is None:
+            return rng.choice(n, self.num_points, replace=n < self.num_points)
+        return candidates[rng.choice(len(candidates), self.num_points, replace=len(candidates) < self.num_points)]
 
     def _features(self, feats: np.ndarray, rng: np.random.Generator, drop: bool) -> torch.Tensor:
         if drop:
@@ -206,12 +269,13 @@ class CrossPoseDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, index])
-        pair = self.pairs[index % len(self.pairs)]
-        idx_a = rng.choice(len(pair.points_a), self.num_points, replace=len(pair.points_a) < self.num_points)
-        idx_b = rng.choice(len(pair.points_b), self.num_points, replace=len(pair.points_b) < self.num_points)
+        k = index % len(self.pairs)
+        pair = self.pairs[k]
+        up = self.up_axis if pair.up is None else np.asarray(pair.up, np.float64)
+        idx_a = self._rows(k, 0, len(pair.points_a), rng, up)
+        idx_b = self._rows(k, 1, len(pair.points_b), rng, up)
         pa = pair.points_a[idx_a].astype(np.float64)
         pb = pair.points_b[idx_b].astype(np.float64)
-        up = self.up_axis if pair.up is None else np.asarray(pair.up, np.float64)
         G_a = _about(_rotation(rng, self.rotation, up), pa.mean(0), rng.normal(0, self.translation_std, 3))
         T = pair.T_goal_from_start @ np.linalg.inv(G_a)
         pa = transform_points(G_a, pa)
@@ -261,6 +325,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         scene_rotation: Literal["none", "upright", "arbitrary"] = "upright",
         feature_dropout: float = 0.0,
         feature_noise: float = 0.0,
+        view_augment: float = 0.0,
         num_workers: int = 0,
     ) -> None:
         super().__init__()
@@ -283,6 +348,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         self.up_axis = axis / np.linalg.norm(axis)
         self.translation_std, self.scene_rotation, self.num_workers = translation_std, scene_rotation, num_workers
         self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
+        self.view_augment = view_augment
         self._extra: list[TrainingPair] = []
         self._pairs: list[TrainingPair] | None = None
         self.train_set: CrossPoseDataset | None = None
@@ -327,7 +393,8 @@ class CrossPoseDataModule(L.LightningDataModule):
         _ = self.feature_dim
         common = dict(num_points=self.num_points, rotation=self.rotation, up_axis=self.up_axis,
                       translation_std=self.translation_std, scene_rotation=self.scene_rotation)
-        train_only = dict(feature_dropout=self.feature_dropout, feature_noise=self.feature_noise)
+        train_only = dict(feature_dropout=self.feature_dropout, feature_noise=self.feature_noise,
+                          view_augment=self.view_augment)
         self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common, **train_only)
         # validation draws use a different seed stream than training: held-out transforms
         self.val_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 10_000_019, **common)
