@@ -77,11 +77,16 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert run_file.stat().st_mtime_ns == mtime
     assert again["seconds"] < results["seconds"] / 2
 
-    # a changed config (part matcher instead of oracle regions) is not taken from the stored results
-    assert main([*args[:-6], "--methods", "taxpose", "--out", str(out)]) == 0
-    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 0}
-    record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
+    # a changed config (part matcher instead of oracle regions) is not taken from the stored results; the
+    # TAX-Pose baseline sees the whole objects whatever the regions, so its result is reused
+    assert main([*args[:-6], "--methods", "semcorr,taxpose", "--out", str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 1}
+    record = json.loads(run_file.read_text())
     assert record["config"]["novel_roi"] == "matcher" and len(record["per_pair"]) == 2
+    baseline = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
+    assert baseline["config"]["whole_objects"] and baseline["config"]["novel_roi"] == "whole"
+    assert baseline["config"]["reestimate"] == 0 and baseline["config"]["matcher"] is None
+    assert all(not d["reestimation"] for d in baseline["details"])
 
 
 @pytest.mark.slow

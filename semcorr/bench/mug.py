@@ -4,8 +4,11 @@ For each method, shot count k and seed s: k training pairs are drawn at random (
 every method sees the same data) from the training pool (5 train-family mugs → 25 ordered pairs for
 Mug-Pour; 5 mugs × 5 racks for Mug-Rack), one demonstration each; a model is fitted (same steps, batch and
 random SE(3) augmentation for every method) and evaluated on the test pairs (test-family mugs) in
-simulation. Methods: ``semcorr`` (backbone features), ``semcorr-nosem`` (geometry only, C = 0) and
-``taxpose`` (geometry only; it ignores features anyway).
+simulation. Methods: ``semcorr`` (backbone features), ``semcorr-nosem`` (geometry only, C = 0), both on
+the regions of interaction; ``taxpose``, the baseline as TAX-Pose works: geometry only, trained and tested
+on the whole objects (no region of interaction, no part matcher, no re-estimation); ``taxpose-roi``: the
+TAX-Pose model inside our region-of-interaction pipeline; ``semcorr-whole``: our model, geometry only, on
+the whole objects like ``taxpose``.
 
 Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
 seed<s>.json`` and skipped on the next run when its config matches. Demonstrations, scenes and features are
@@ -39,17 +42,22 @@ BENCH_VERSION = 2
 
 @dataclass(frozen=True)
 class Method:
-    """A benchmarked method: a model plugin and whether it gets the backbone's features."""
+    """A benchmarked method: a model plugin, whether it gets the backbone's features, and whether it sees
+    the whole objects (as TAX-Pose does: no region of interaction in training, no part matcher and no
+    region re-estimation on the test pairs) instead of the regions of interaction."""
 
     model: str
     features: bool
     label: str
+    whole_objects: bool = False
 
 
 METHODS: dict[str, Method] = {
     "semcorr": Method("semcorr", True, "Ours (semantic)"),
     "semcorr-nosem": Method("semcorr", False, "Ours, no semantic features"),
-    "taxpose": Method("taxpose", False, "TAX-Pose"),
+    "taxpose": Method("taxpose", False, "TAX-Pose (whole objects)", whole_objects=True),
+    "taxpose-roi": Method("taxpose", False, "TAX-Pose model on our regions of interaction"),
+    "semcorr-whole": Method("semcorr", False, "Our model, geometry only, on the whole objects", whole_objects=True),
 }
 
 #: success rates (fraction) reported in the paper, per task/setting → method → shots ("" = shots not stated)
@@ -117,7 +125,9 @@ class BenchConfig:
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
 
     def rounds(self, method: str) -> int:
-        """Region re-estimation rounds used for ``method``."""
+        """Region re-estimation rounds used for ``method`` (none for a whole-object method)."""
+        if METHODS[method].whole_objects:
+            return 0
         return self.reestimate if self.reestimate is not None else default_reestimate(METHODS[method].features)
 
     def run_key(self, method: str) -> dict[str, Any]:
@@ -129,8 +139,10 @@ class BenchConfig:
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
             "backbone": p.backbone if METHODS[method].features else None,
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
-            "matcher": None if self.novel_roi in ("oracle", "whole") else [p.part_matcher, p.part_matcher_kwargs, p.backbone],
-            "novel_roi": self.novel_roi, "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
+            "matcher": (None if self.novel_roi in ("oracle", "whole") or METHODS[method].whole_objects
+                        else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
+            "whole_objects": METHODS[method].whole_objects,
+            "novel_roi": "whole" if METHODS[method].whole_objects else self.novel_roi, "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
             "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
@@ -212,10 +224,19 @@ class Workspace:
         return self._get(("roi", i), lambda: process_demonstration(
             self.demo(i), self.backbone(), self.roi_estimator, self.tracker, feature_cache_dir=self.feature_cache))
 
-    def pair(self, i: int, features: bool):
+    def pair(self, i: int, features: bool, whole_objects: bool = False):
+        """Training pair of demo ``i``: its regions of interaction, or (``whole_objects``) the whole
+        first-frame object clouds with the same demonstrated motion."""
         from semcorr.model.demo_data import pair_from_roi
 
-        pair = pair_from_roi(self.roi(i), {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone})
+        roi = self.roi(i)
+        if whole_objects:
+            from semcorr.perception.pipeline import demo_clouds
+
+            a, b = self._get(("whole_demo", i, features), lambda: demo_clouds(
+                self.demo(i), self.backbone() if features else None, feature_cache_dir=self.feature_cache))
+            roi = replace(roi, a=a, b=b)
+        pair = pair_from_roi(roi, {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone})
         if not features:
             pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
                            feats_b=np.zeros((len(pair.points_b), 0), np.float32), meta={**pair.meta, "backbone": None})
@@ -263,12 +284,12 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
     import cv2
 
-    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
+    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, whole_object_regions
 
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
-    pairs = [ws.pair(i, m.features) for i in chosen]
+    pairs = [ws.pair(i, m.features, m.whole_objects) for i in chosen]
     one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                         steps=p.steps,
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
@@ -287,7 +308,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     for n, j in enumerate(test):
         scene = ws.scene(j)
         try:
-            regions = ws.regions(chosen[0], j)
+            regions = whole_object_regions(scene) if m.whole_objects else ws.regions(chosen[0], j)
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b))
