@@ -16,6 +16,9 @@ DEFAULT_REESTIMATE_FEATURES = 0
 DEFAULT_VIEW_AUGMENT = 0.5
 
 
-def default_reestimate(model_features: bool) -> int:
-    """Default re-estimation rounds for a model that does (True) or does not see point features."""
+def reestimate_rounds(model_features: bool, requested: int | None = None) -> int:
+    """Re-estimation rounds: ``requested`` when given, else the default for a model that does (True) or does
+    not see point features."""
+    if requested is not None:
+        return requested
     return DEFAULT_REESTIMATE_FEATURES if model_features else DEFAULT_REESTIMATE_GEOMETRY

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, default_reestimate)
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -88,15 +88,16 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
 
+    if ns.reestimate is not None and ns.reestimate < 0:
+        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
+    rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate)
     hp = module.hparams
     if module.feature_dim and not hp.get("backbone"):
         raise ValueError(f"{ckpt}: the checkpoint has {module.feature_dim}-dimensional features but does not say "
                          "which backbone made them (hparams.backbone); retrain with a current semcorr")
     backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
     demo = load_demonstration(ns.demo)
-    if ns.reestimate is not None and ns.reestimate < 0:
-        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
     matcher = create_part_matcher(ns.part_matcher) if ns.novel_roi == "matcher" else None
@@ -122,7 +123,6 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
-        rounds = ns.reestimate if ns.reestimate is not None else default_reestimate(module.feature_dim > 0)
         prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
                                            clouds=(full_a, full_b))
         refinement: dict[str, Any] | None = None

@@ -32,7 +32,7 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score,
                                    rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_VIEW_AUGMENT, default_reestimate)
+                              DEFAULT_VIEW_AUGMENT, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -115,7 +115,7 @@ class BenchConfig:
     profile: Profile = field(default_factory=Profile)
     quick: bool = False
     refine: bool = True
-    #: re-estimation rounds for every method; None = each method's default (semcorr.defaults.default_reestimate)
+    #: re-estimation rounds for every method; None = each method's default (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
     novel_roi: str = "matcher"
     roi_estimator: str = "closest_contact"
@@ -124,11 +124,16 @@ class BenchConfig:
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
 
+    def region_source(self, method: str) -> str:
+        """Where ``method``'s test regions come from: ``"whole"`` for a whole-object method, else
+        ``novel_roi``."""
+        return "whole" if METHODS[method].whole_objects else self.novel_roi
+
     def rounds(self, method: str) -> int:
         """Region re-estimation rounds used for ``method`` (none for a whole-object method)."""
         if METHODS[method].whole_objects:
             return 0
-        return self.reestimate if self.reestimate is not None else default_reestimate(METHODS[method].features)
+        return reestimate_rounds(METHODS[method].features, self.reestimate)
 
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed."""
@@ -139,10 +144,10 @@ class BenchConfig:
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
             "backbone": p.backbone if METHODS[method].features else None,
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
-            "matcher": (None if self.novel_roi in ("oracle", "whole") or METHODS[method].whole_objects
+            "matcher": (None if self.region_source(method) in ("oracle", "whole")
                         else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "whole_objects": METHODS[method].whole_objects,
-            "novel_roi": "whole" if METHODS[method].whole_objects else self.novel_roi, "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
+            "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
             "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
@@ -248,14 +253,15 @@ class Workspace:
         make = make_pour_scene if self.cfg.task == "mug-pour" else make_rack_scene
         return self._get(("scene", j), lambda: make(*self.test_pool[j], seed=1000 + j, config=self.sim_config))
 
-    def regions(self, demo_index: int, j: int):
-        """RoI masks on test scene ``j``: the oracle's, the whole objects, or transferred from training demo
-        ``demo_index``."""
+    def regions(self, demo_index: int, j: int, source: str):
+        """RoI masks on test scene ``j`` from ``source`` (:meth:`BenchConfig.region_source`): the oracle's
+        (``"oracle"``), the whole objects (``"whole"``), or transferred from training demo ``demo_index``
+        (``"matcher"``)."""
         from semcorr.inference import transfer_regions, whole_object_regions
 
-        if self.cfg.novel_roi == "oracle":
+        if source == "oracle":
             return self._get(("oracle_regions", j), lambda: oracle_regions(self.scene(j), self.roi_estimator))
-        if self.cfg.novel_roi == "whole":
+        if source == "whole":
             return whole_object_regions(self.scene(j))
         demo = self.demo(demo_index)
         return self._get(("regions", demo_index, j), lambda: transfer_regions(
@@ -284,7 +290,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
     import cv2
 
-    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction, whole_object_regions
+    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
 
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
@@ -308,7 +314,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     for n, j in enumerate(test):
         scene = ws.scene(j)
         try:
-            regions = whole_object_regions(scene) if m.whole_objects else ws.regions(chosen[0], j)
+            regions = ws.regions(chosen[0], j, cfg.region_source(method))
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b))

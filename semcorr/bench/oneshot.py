@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, default_reestimate)
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -61,7 +61,7 @@ class OneShotConfig:
     setting: str = "upright"
     refine: bool = True
     #: rounds of re-estimating the novel regions at the predicted pose (semcorr.inference.reestimate_regions)
-    #: None = the default for the model's input (semcorr.defaults.default_reestimate)
+    #: None = the default for the model's input (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
 
 
@@ -197,7 +197,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
-    rounds = cfg.reestimate if cfg.reestimate is not None else default_reestimate(cfg.model_features)
+    rounds = reestimate_rounds(cfg.model_features, cfg.reestimate)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
                                        clouds=(full_a, full_b))
     refinement = None

@@ -247,13 +247,11 @@ class CrossPoseDataset(Dataset):
 
     def _rows(self, k: int, which: int, n: int, rng: np.random.Generator, up: np.ndarray) -> np.ndarray:
         """``num_points`` row indices into object ``which`` (0 = A, 1 = B) of pair ``k`` with ``n`` points."""
-        candidates = None
         if self.view_augment > 0 and rng.random() < self.view_augment:
             normals = self._pair_normals(k)[which]
-            candidates = visible_rows(normals, _view_direction(rng, up, self.view_elevation_deg), self.view_min_keep)
-        if candidates is None:
-            return rng.choice(n, self.num_points, replace=n < self.num_points)
-        return candidates[rng.choice(len(candidates), self.num_points, replace=len(candidates) < self.num_points)]
+            rows = visible_rows(normals, _view_direction(rng, up, self.view_elevation_deg), self.view_min_keep)
+            return rows[rng.choice(len(rows), self.num_points, replace=len(rows) < self.num_points)]
+        return rng.choice(n, self.num_points, replace=n < self.num_points)
 
     def _features(self, feats: np.ndarray, rng: np.random.Generator, drop: bool) -> torch.Tensor:
         if drop:

@@ -21,9 +21,8 @@ log = logging.getLogger(__name__)
 
 def pair_from_roi(roi: Any, meta: dict[str, Any]) -> TrainingPair:
     """A :class:`TrainingPair` from a :class:`~semcorr.types.RegionOfInteraction`."""
-    up = getattr(roi, "up", None)
     return TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start, meta=meta,
-                        up=None if up is None else np.asarray(up, np.float64))
+                        up=None if roi.up is None else np.asarray(roi.up, np.float64))
 
 
 class DemoDataModule(CrossPoseDataModule):
