@@ -15,6 +15,7 @@ data:
   roi_kwargs:
     d_thres: 0.03           # metres (eq 3)
   tracker: ground_truth     # or icp for real recordings without poses
+  objects: region           # or whole: train (and predict) on the whole objects, as TAX-Pose does
   num_points: 512
   batch_size: 8
   steps: 1000               # paper

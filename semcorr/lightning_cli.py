@@ -41,4 +41,5 @@ class SemcorrLightningCLI(LightningCLI):
         parser.link_arguments("data.steps", "trainer.max_steps")
         parser.link_arguments("data.backbone", "model.backbone")
         parser.link_arguments("data.backbone_kwargs", "model.backbone_kwargs")
+        parser.link_arguments("data.objects", "model.objects")
         parser.link_arguments("data.feature_dim", "model.feature_dim", apply_on="instantiate")

@@ -47,9 +47,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--scene", required=True, nargs="+", help="novel scene directories (docs/data-format.md)")
     parser.add_argument("--out", default=None, help="output folder (default: next to each scene, predictions/)")
     parser.add_argument("--part-matcher", default="affcorrs", help="part matcher plugin")
-    parser.add_argument("--novel-roi", choices=("matcher", "whole"), default="matcher",
+    parser.add_argument("--novel-roi", choices=("matcher", "whole"), default=None,
                         help="first regions on each scene: transferred by the part matcher, or the whole objects "
-                             "(then use --reestimate N to narrow them to the regions of interaction)")
+                             "(then use --reestimate N to narrow them to the regions of interaction); default: "
+                             "the whole objects for a model trained on them (objects: whole), else the matcher")
     parser.add_argument("--roi-estimator", default=DEFAULT_ROI_ESTIMATOR)
     parser.add_argument("--d-thres", type=float, default=0.03, help="contact threshold of the demo RoI, metres")
     parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
@@ -58,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the regions at the predicted pose and predicting again "
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
-                             f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input)")
+                             f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input or one trained on "
+                             "the whole objects)")
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
     return parser
 
@@ -91,8 +93,13 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
-    rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate)
     hp = module.hparams
+    objects = hp.get("objects", "region")
+    if objects == "whole" and ns.novel_roi == "matcher":
+        raise ValueError(f"{ckpt}: the model was trained on the whole objects (objects: whole), so it must be given "
+                         "the whole objects, not transferred regions; drop --novel-roi matcher")
+    novel_roi = ns.novel_roi or ("whole" if objects == "whole" else "matcher")
+    rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate, objects)
     if module.feature_dim and not hp.get("backbone"):
         raise ValueError(f"{ckpt}: the checkpoint has {module.feature_dim}-dimensional features but does not say "
                          "which backbone made them (hparams.backbone); retrain with a current semcorr")
@@ -100,7 +107,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     demo = load_demonstration(ns.demo)
     roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
-    matcher = create_part_matcher(ns.part_matcher) if ns.novel_roi == "matcher" else None
+    matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
     scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
     demo_features: tuple[np.ndarray, np.ndarray] | None = None
     written = []
@@ -117,7 +124,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                 demo_features = (whole_a.features, whole_b.features)
             scene = segment_scene(scene, seg_backbone, *demo_features)
             masks_from = "plane_cluster"
-        if ns.novel_roi == "whole":
+        if novel_roi == "whole":
             regions = whole_object_regions(scene)
         else:
             regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
@@ -133,6 +140,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
         ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
         record = {
             "scene": str(path), "checkpoint": str(ckpt), "model": hp["model"], "backbone": hp.get("backbone"),
+            "objects": objects,
             "T_goal_from_observed": T.tolist(),
             "frame": "camera (OpenCV: x right, y down, z forward), metres",
             "object_masks": masks_from,

@@ -163,3 +163,47 @@ def test_reestimate_regions_rounds_and_bad_input(tmp_path):
         assert not (pred.regions.mask_a & ~scene.mask_a).any() and not (pred.regions.mask_b & ~scene.mask_b).any()
     with pytest.raises(ValueError, match="iterations must be >= 0"):
         reestimate_regions(module, scene, regions, estimator, None, iterations=-1)
+
+
+@pytest.mark.slow
+def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
+    """`--data.objects whole` trains on the demo's whole first-frame clouds (same motion, more points than the
+    regions), records it in the checkpoint, and `semcorr predict` then feeds the model the whole objects
+    (no part matcher, no re-estimation) unless told otherwise; a matcher's regions are refused."""
+    from semcorr.model.demo_data import DemoDataModule
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.perception.io import load_scene
+
+    common = dict(demos=[str(trained / "demo")], backbone="tiny_test", feature_cache_dir=str(tmp_path / "features"))
+    (region,) = DemoDataModule(**common).demo_pairs()
+    (whole,) = DemoDataModule(**common, objects="whole").demo_pairs()
+    assert len(whole.points_a) > 2 * len(region.points_a) and len(whole.points_b) > 2 * len(region.points_b)
+    np.testing.assert_allclose(whole.T_goal_from_start, region.T_goal_from_start)
+    assert whole.meta["objects"] == "whole" and whole.feature_dim == region.feature_dim
+    with pytest.raises(ValueError, match="objects must be one of"):
+        DemoDataModule(**common, objects="parts")
+
+    run = tmp_path / "run"
+    rc = main(["fit", "--config", str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"),
+               "--plugin", "tiny_test", "--data.demos", f"[{trained / 'demo'}]", "--data.objects", "whole",
+               "--data.steps", "2", "--data.num_points", "32", "--data.batch_size", "2", "--data.val_transforms", "1",
+               "--data.feature_cache_dir", str(tmp_path / "features"),
+               "--model.model_kwargs", "{emb_dim: 16, ff_dim: 16}", "--trainer.logger", "false",
+               "--trainer.enable_progress_bar", "false", "--run_dir", str(run)])
+    assert rc == 0
+    ckpt = next(run.rglob("*.ckpt"))
+    assert CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu").hparams.objects == "whole"
+
+    out = tmp_path / "out"
+    rc = main(["predict", "--ckpt", str(ckpt), "--demo", str(trained / "demo"), "--scene", str(trained / "scene"),
+               "--out", str(out), "--part-matcher", "no_such_matcher"])  # never created for a whole-object model
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    scene = load_scene(trained / "scene")
+    assert record["objects"] == "whole" and record["regions"]["source"] == "whole" and record["reestimation"] == []
+    assert record["roi_points"]["manipulator"] > 0.9 * scene.mask_a.sum()
+    refused = tmp_path / "refused"
+    rc = main(["predict", "--ckpt", str(ckpt), "--demo", str(trained / "demo"), "--scene", str(trained / "scene"),
+               "--out", str(refused), "--novel-roi", "matcher"])
+    assert rc == 1 and "trained on the whole objects" in capsys.readouterr().err
+    assert not refused.exists()

@@ -131,9 +131,8 @@ class BenchConfig:
 
     def rounds(self, method: str) -> int:
         """Region re-estimation rounds used for ``method`` (none for a whole-object method)."""
-        if METHODS[method].whole_objects:
-            return 0
-        return reestimate_rounds(METHODS[method].features, self.reestimate)
+        m = METHODS[method]
+        return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate)
 
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed."""
@@ -231,21 +230,21 @@ class Workspace:
 
     def pair(self, i: int, features: bool, whole_objects: bool = False):
         """Training pair of demo ``i``: its regions of interaction, or (``whole_objects``) the whole
-        first-frame object clouds with the same demonstrated motion."""
-        from semcorr.model.demo_data import pair_from_roi
+        first-frame object clouds with the same demonstrated motion (memoised)."""
+        from semcorr.model.demo_data import training_pair
 
-        roi = self.roi(i)
-        if whole_objects:
-            from semcorr.perception.pipeline import demo_clouds
+        def make():
+            pair = training_pair(self.demo(i), self.roi(i), "whole" if whole_objects else "region",
+                                 self.backbone() if features else None,
+                                 {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone},
+                                 feature_cache_dir=self.feature_cache)
+            if not features:
+                pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
+                               feats_b=np.zeros((len(pair.points_b), 0), np.float32),
+                               meta={**pair.meta, "backbone": None})
+            return pair
 
-            a, b = self._get(("whole_demo", i, features), lambda: demo_clouds(
-                self.demo(i), self.backbone() if features else None, feature_cache_dir=self.feature_cache))
-            roi = replace(roi, a=a, b=b)
-        pair = pair_from_roi(roi, {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone})
-        if not features:
-            pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
-                           feats_b=np.zeros((len(pair.points_b), 0), np.float32), meta={**pair.meta, "backbone": None})
-        return pair
+        return self._get(("pair", i, features, whole_objects), make)
 
     def scene(self, j: int):
         from semcorr.sim import make_pour_scene, make_rack_scene
@@ -300,7 +299,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                         steps=p.steps,
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                         model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
-                        view_augment=p.view_augment)
+                        view_augment=p.view_augment, objects="whole" if m.whole_objects else "region")
     t_train = time.perf_counter()
     module, _ = fit_pairs(pairs, one, run_dir)
     t_train = time.perf_counter() - t_train

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, reestimate_rounds)
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -44,7 +44,12 @@ class OneShotConfig:
     #: model sees geometry only and the backbone serves the part matcher: measured far better on novel mugs
     #: (README, "What the demo does")
     model_features: bool = False
-    novel_roi: str = "matcher"  # "matcher", "oracle" or "whole" (the whole objects, narrowed by reestimate)
+    #: which clouds the model is trained and run on: "region" (the regions of interaction, the paper's method)
+    #: or "whole" (the whole objects, as TAX-Pose does: no part matcher, no re-estimation)
+    objects: str = "region"
+    #: first regions on the novel pair: "matcher", "oracle" or "whole" (the whole objects, narrowed by
+    #: reestimate); None = "whole" for objects="whole", else "matcher"
+    novel_roi: str | None = None
     steps: int = 1000
     batch_size: int = 8
     #: the CPU profile: a 128-wide model on 256 points per object trains 1000 steps in ~4 min on 2 cores;
@@ -63,6 +68,21 @@ class OneShotConfig:
     #: rounds of re-estimating the novel regions at the predicted pose (semcorr.inference.reestimate_regions)
     #: None = the default for the model's input (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
+
+
+    def __post_init__(self) -> None:
+        if self.objects not in OBJECTS:
+            raise ValueError(f"objects must be one of {OBJECTS}, got {self.objects!r}")
+        if self.novel_roi not in (None, "matcher", "oracle", "whole"):
+            raise ValueError(f"novel_roi must be 'matcher', 'oracle' or 'whole', got {self.novel_roi!r}")
+        if self.objects == "whole" and self.novel_roi not in (None, "whole"):
+            raise ValueError(f"novel_roi={self.novel_roi!r} gives regions of interaction, but a model trained on "
+                             "the whole objects (objects='whole') must be given the whole objects; drop novel_roi")
+
+    @property
+    def first_regions(self) -> str:
+        """The resolved ``novel_roi``."""
+        return self.novel_roi or ("whole" if self.objects == "whole" else "matcher")
 
 
 def _log(message: str) -> None:
@@ -135,7 +155,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
-                             backbone=cfg.backbone if cfg.model_features else None)
+                             backbone=cfg.backbone if cfg.model_features else None, objects=cfg.objects)
     logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
     trainer = L.Trainer(
         max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
@@ -152,7 +172,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
 
     from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, transfer_regions,
                                    whole_object_regions)
-    from semcorr.model.demo_data import pair_from_roi
+    from semcorr.model.demo_data import training_pair
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
@@ -180,24 +200,26 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     backbone = create_backbone(cfg.backbone) if cfg.model_features else None
     roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(cfg.tracker))
-    pair = pair_from_roi(roi, {"source": str(run_dir / "demo"), "backbone": cfg.backbone if backbone else None})
-    what = f" + {cfg.backbone} features" if backbone else " (geometry only)"
-    lap(f"region of interaction{what} ({len(roi.a)} + {len(roi.b)} points)", t0)
+    pair = training_pair(demo, roi, cfg.objects, backbone,
+                         {"source": str(run_dir / "demo"), "backbone": cfg.backbone if backbone else None})
+    what = "whole objects" if cfg.objects == "whole" else "region of interaction"
+    what += f" + {cfg.backbone} features" if backbone else " (geometry only)"
+    lap(f"{what} ({len(pair.points_a)} + {len(pair.points_b)} points)", t0)
 
     t0 = time.perf_counter()
     module, ckpt = fit_pairs([pair], cfg, run_dir)
     lap(f"fit {cfg.model} ({cfg.steps} steps)", t0)
 
     t0 = time.perf_counter()
-    if cfg.novel_roi == "oracle":
+    if cfg.first_regions == "oracle":
         regions = oracle_regions(scene, roi_estimator)
-    elif cfg.novel_roi == "whole":
+    elif cfg.first_regions == "whole":
         regions = whole_object_regions(scene)
     else:
         matcher = create_part_matcher(cfg.part_matcher)
         regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
-    rounds = reestimate_rounds(cfg.model_features, cfg.reestimate)
+    rounds = reestimate_rounds(cfg.model_features, cfg.reestimate, cfg.objects)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
                                        clouds=(full_a, full_b))
     refinement = None
@@ -228,6 +250,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     summary = {
         "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
         "model_input": f"geometry + {cfg.backbone} features" if cfg.model_features else "geometry",
+        "objects": cfg.objects,
         "reestimate_rounds": rounds,
         "oracle_success": oracle.success, "config": asdict(cfg), "checkpoint": str(ckpt),
         "timings_s": timings, "seconds": round(time.perf_counter() - t_start, 1), "result": line,
@@ -249,9 +272,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="feed the backbone's features to the cross-pose model, as the paper does (default "
                              "off: the model sees geometry only and the backbone drives the part matcher; "
                              "measured better on novel mugs)")
+    parser.add_argument("--objects", choices=OBJECTS, default=defaults.objects,
+                        help="train and predict on the regions of interaction (default, the paper's method) or on "
+                             "the whole objects (as TAX-Pose does: no part matcher, no re-estimation)")
     parser.add_argument("--novel-roi", choices=("matcher", "oracle", "whole"), default=defaults.novel_roi,
-                        help="regions on the novel pair: transferred by the part matcher, the oracle's, or the "
-                             "whole objects (narrowed by --reestimate N)")
+                        help="regions on the novel pair: transferred by the part matcher (default), the oracle's, "
+                             "or the whole objects (narrowed by --reestimate N); not with --objects whole")
     parser.add_argument("--steps", type=int, default=defaults.steps, help="training steps (paper: 1000)")
     parser.add_argument("--d-thres", type=float, default=defaults.d_thres, help="contact threshold, metres")
     parser.add_argument("--seed", type=int, default=defaults.seed)
@@ -272,8 +298,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--reestimate must be >= 0, got {ns.reestimate}")
     if not 0.0 <= ns.view_augment <= 1.0:
         parser.error(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
+    if ns.objects == "whole" and ns.novel_roi not in (None, "whole"):
+        parser.error(f"--novel-roi {ns.novel_roi} gives regions of interaction, but --objects whole trains the model "
+                     "on the whole objects and must predict from them too; drop --novel-roi")
     cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
-                        steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine,
+                        objects=ns.objects, steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine,
                         reestimate=ns.reestimate, model_features=ns.model_features,
                         view_augment=ns.view_augment)
     if ns.paper_size:

@@ -9,11 +9,12 @@ recompute them. Pairs from ``.npz`` files and synthetic pairs can be mixed in (s
 from __future__ import annotations
 
 import logging
-from typing import Any
+from dataclasses import replace
+from typing import Any, Literal
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, OBJECTS
 from semcorr.model.data import CrossPoseDataModule, TrainingPair
 
 log = logging.getLogger(__name__)
@@ -25,14 +26,32 @@ def pair_from_roi(roi: Any, meta: dict[str, Any]) -> TrainingPair:
                         up=None if roi.up is None else np.asarray(roi.up, np.float64))
 
 
+def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[str, Any],
+                  feature_cache_dir: Any = None) -> TrainingPair:
+    """The training pair of demonstration ``demo`` whose region of interaction is ``roi``: the regions
+    (``objects="region"``) or the whole first-frame object clouds with the same demonstrated motion and up
+    direction (``"whole"``; features from ``backbone``, None = geometry only)."""
+    if objects not in OBJECTS:
+        raise ValueError(f"objects must be one of {OBJECTS}, got {objects!r}")
+    if objects == "whole":
+        from semcorr.perception.pipeline import demo_clouds
+
+        a, b = demo_clouds(demo, backbone, feature_cache_dir=feature_cache_dir)
+        roi = replace(roi, a=a, b=b)
+    return pair_from_roi(roi, {**meta, "objects": objects})
+
+
 class DemoDataModule(CrossPoseDataModule):
     """:class:`CrossPoseDataModule` that also reads demonstration directories.
 
     ``demos``: demonstration directories. ``backbone`` (registry name; ``--plugin`` on the command line)
     and ``backbone_kwargs`` give the per-point features; ``geometry_only=True`` drops them (C = 0, the
     no-semantic ablation). ``roi_estimator``/``roi_kwargs`` (e.g. ``{d_thres: 0.03}`` metres) and
-    ``tracker`` pick the region-of-interaction estimator and the pose tracker. ``feature_cache_dir``:
-    where feature maps are cached (default ``~/.cache/semcorr/features``).
+    ``tracker`` pick the region-of-interaction estimator and the pose tracker. ``objects``: train on the
+    regions of interaction (``"region"``, the paper's method) or on the whole first-frame object clouds with
+    the same demonstrated motion (``"whole"``, as TAX-Pose does; linked to the model's ``objects`` so
+    ``semcorr predict`` feeds it whole objects too). ``feature_cache_dir``: where feature maps are cached
+    (default ``~/.cache/semcorr/features``).
     """
 
     def __init__(
@@ -44,10 +63,14 @@ class DemoDataModule(CrossPoseDataModule):
         roi_estimator: str = DEFAULT_ROI_ESTIMATOR,
         roi_kwargs: dict[str, Any] | None = None,
         tracker: str = DEFAULT_TRACKER,
+        objects: Literal["region", "whole"] = "region",
         feature_cache_dir: str | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        if objects not in OBJECTS:
+            raise ValueError(f"DemoDataModule: objects must be one of {OBJECTS}, got {objects!r}")
+        self.objects = objects
         self.demo_paths = list(demos)
         self.backbone_name, self.backbone_kwargs = backbone, dict(backbone_kwargs or {})
         self.geometry_only = geometry_only
@@ -73,8 +96,10 @@ class DemoDataModule(CrossPoseDataModule):
                     roi = process_demonstration(demo, backbone, roi_estimator, tracker, self.feature_cache_dir)
                     meta = {"source": str(path), "backbone": None if backbone is None else self.backbone_name,
                             "roi_estimator": self.roi_name, "d_thres": roi.d_thres}
-                    pairs.append(pair_from_roi(roi, meta))
-                    log.info("demo %s: RoI of %d + %d points", path, len(roi.a), len(roi.b))
+                    pair = training_pair(demo, roi, self.objects, backbone, meta, self.feature_cache_dir)
+                    pairs.append(pair)
+                    log.info("demo %s: %s of %d + %d points", path, "whole objects" if self.objects == "whole"
+                             else "RoI", len(pair.points_a), len(pair.points_b))
             self._demo_pairs = pairs
         return self._demo_pairs
 

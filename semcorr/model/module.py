@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import numpy as np
 import torch
 
+from semcorr.defaults import OBJECTS
 from semcorr.geometry import rotation_error_deg, rotation_to_z, transform_points
 from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import create_model
@@ -26,7 +27,9 @@ class CrossPoseModule(L.LightningModule):
     at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``).
     Everything hangs off ``save_hyperparameters``, so ``load_from_checkpoint(path)`` rebuilds the model.
     ``backbone``/``backbone_kwargs`` record which feature backbone made the training features (None:
-    geometry only), so prediction can compute the novel scene's features the same way.
+    geometry only), so prediction can compute the novel scene's features the same way; ``objects`` records
+    which clouds the model was trained on (``"region"``: the regions of interaction; ``"whole"``: the whole
+    objects), so prediction feeds it the same kind.
     """
 
     def __init__(
@@ -42,10 +45,13 @@ class CrossPoseModule(L.LightningModule):
         backbone: str | None = None,
         backbone_kwargs: dict[str, Any] | None = None,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - jsonargparse needs a plain default
+        objects: Literal["region", "whole"] = "region",
     ) -> None:
         super().__init__()
         if length_scale <= 0:
             raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
+        if objects not in OBJECTS:
+            raise ValueError(f"CrossPoseModule: objects must be one of {OBJECTS}, got {objects!r}")
         self.save_hyperparameters()
         self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
         self.feature_dim = feature_dim
