@@ -106,6 +106,8 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
         for d in record["details"]:
             assert d["rot_err_deg"] >= 0 and d["trans_err_mm"] >= 0 and 0 <= d["success"] <= 1
             assert "reestimation" in d and "refine_mm" in d
+            if not d["collision"]:  # where the balls went: the three shares add up
+                assert abs(d["success"] + d["left_in_a"] + d["spilled"] - 1) < 1e-6
     assert main(args) == 0  # resumed from the workers' records
     assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 0, "resumed": 2}
 

@@ -121,6 +121,7 @@ def test_pour_oracle_scores_high(assets):
     for k, (a, b) in enumerate(_pairs(assets)):
         r = evaluate_pour(a, b, pour_pose(a, b, T_B, approach_yaw=0.5 + 1.3 * k), T_B)
         assert not r.collision
+        assert r.n_inside + r.n_left_in_a + r.n_spilled == r.n_balls and r.n_left_in_a <= 0.1 * r.n_balls
         scores.append(r.success)
     assert np.mean(scores) >= 0.9, scores
 
@@ -129,7 +130,8 @@ def test_pour_oracle_scores_high(assets):
 def test_pour_upright_and_random_poses_score_zero(assets):
     a, b = assets["train"][0], assets["test"][0]
     upright = _T(T_B[:3, 3] + [0, 0, b.geometry.rim_height + 0.01])
-    assert evaluate_pour(a, b, upright, T_B).success <= 0.02
+    r = evaluate_pour(a, b, upright, T_B)
+    assert r.success <= 0.02 and r.n_left_in_a >= 0.95 * r.n_balls and r.n_spilled <= 0.05 * r.n_balls
     rng = np.random.default_rng(0)
     rand = []
     for k in range(3):

@@ -272,9 +272,25 @@ class Workspace:
         s = self.scene(j)
         return self._get(("full", j), lambda: (cloud_from_scene(s, s.mask_a, None), cloud_from_scene(s, s.mask_b, None)))
 
-    def score(self, j: int, T_goal_from_observed: np.ndarray) -> float:
+    def evaluate(self, j: int, T_goal_from_observed: np.ndarray):
+        """The simulator's verdict (``PourResult`` / ``RackResult``) on test scene ``j`` with the manipulator
+        moved by ``T_goal_from_observed`` (camera frame)."""
         scorer = pour_score if self.cfg.task == "mug-pour" else rack_score
-        return float(scorer(self.scene(j), T_goal_from_observed).success)
+        return scorer(self.scene(j), T_goal_from_observed)
+
+    def score(self, j: int, T_goal_from_observed: np.ndarray) -> float:
+        return float(self.evaluate(j, T_goal_from_observed).success)
+
+
+def outcome(result: Any) -> dict[str, Any]:
+    """What happened in the simulation, beyond the success rate: for pouring the fractions of balls left in
+    the manipulator (not tilted enough) and spilled beside the target; for the rack where the mug ended."""
+    if hasattr(result, "n_left_in_a"):
+        n = result.n_balls
+        return {"collision": bool(result.collision), "left_in_a": round(result.n_left_in_a / n, 3),
+                "spilled": round(result.n_spilled / n, 3)}
+    return {"collision": bool(result.collision), "on_rack": bool(result.on_rack),
+            "touches_table": bool(result.touches_table), "at_rest": bool(result.at_rest)}
 
 
 def _progress():
@@ -328,9 +344,10 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             ref = refine_prediction(pred, full_a.points, full_b.points)
             detail["refine_mm"] = round(1000 * ref.distance, 1)
             detail["refine_resolved"] = bool(ref.resolved)
-        success = ws.score(j, pred.T_goal_from_observed)
+        result = ws.evaluate(j, pred.T_goal_from_observed)
+        success = float(result.success)
         per_pair.append(success)
-        details.append({**detail, "success": success})
+        details.append({**detail, **outcome(result), "success": success})
         if seed == 0 and n < cfg.n_pictures:
             picture = draw_prediction(scene, pred, full_a.points, text=f"{method} {shots}-shot: {100 * success:.0f}%")
             _, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))

@@ -55,6 +55,14 @@ class PourResult:
     penetration: float  # deepest interpenetration of A with B or the table (m)
     wall_s: float
     cpu_s: float  # process CPU time (meaningful on a shared machine)
+    #: balls still inside A's cavity at the end (A not tilted enough); the rest, n_balls - n_inside -
+    #: n_left_in_a, were spilled beside B
+    n_left_in_a: int = 0
+
+    @property
+    def n_spilled(self) -> int:
+        """Balls that left A but did not end inside B (0 on collision: nothing was poured)."""
+        return 0 if self.collision else self.n_balls - self.n_inside - self.n_left_in_a
 
 
 def ball_grid(geom: MugGeometry, n: int | None, radius: float, margin: float = 0.001) -> np.ndarray:
@@ -142,6 +150,8 @@ def evaluate_pour(mug_a: ObjectAsset, mug_b: ObjectAsset, T_world_from_a: np.nda
             if np.all((speed < 0.02) | missed | caught):
                 break
         pos = np.array([c.getBasePositionAndOrientation(b)[0] for b in balls])
-    n_in = int(inside_mug(gb, transform_points(np.linalg.inv(T_b), pos)).sum())
+    in_b = inside_mug(gb, transform_points(np.linalg.inv(T_b), pos))
+    left = inside_mug(ga, transform_points(np.linalg.inv(T_a), pos)) & ~in_b
+    n_in = int(in_b.sum())
     return PourResult(n_in / config.n_balls, n_in, config.n_balls, False, depth, time.perf_counter() - t_start,
-                      time.process_time() - c_start)
+                      time.process_time() - c_start, n_left_in_a=int(left.sum()))
