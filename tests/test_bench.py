@@ -59,6 +59,7 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert results["runs"] == {"trained": 2, "resumed": 0}
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
+    assert "`semcorr` oracle regions; `taxpose` whole objects" in md
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pictures = list((out / "pictures").rglob("*.png"))
     assert pictures, "no prediction pictures written"

@@ -397,11 +397,15 @@ def summarise(per_seed: list[float]) -> dict[str, Any]:
     return {"mean": float(x.mean()), "stderr": stderr, "per_seed": [float(v) for v in x]}
 
 
-def _rounds_text(cfg: BenchConfig) -> str:
-    if cfg.reestimate is not None:
-        return f"{cfg.reestimate} rounds"
-    return (f"{DEFAULT_REESTIMATE_GEOMETRY} rounds for geometry-only models, {DEFAULT_REESTIMATE_FEATURES} for "
-            "models with feature input")
+def _inputs_text(cfg: BenchConfig) -> str:
+    """Each method's test input: where its regions come from and its re-estimation rounds."""
+    def one(m: str) -> str:
+        if METHODS[m].whole_objects:
+            return f"`{m}` whole objects"
+        rounds = cfg.rounds(m)
+        return f"`{m}` {cfg.region_source(m)} regions{f' + {rounds} re-estimation rounds' if rounds else ''}"
+
+    return "; ".join(one(m) for m in cfg.methods)
 
 
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
@@ -415,8 +419,8 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     cols = [str(k) for k in cfg.shots]
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
-             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, novel RoI: {cfg.novel_roi}, "
-             f"re-estimated regions: {_rounds_text(cfg)}, refine: {'on' if cfg.refine else 'off'}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}; "
+             f"test input: {_inputs_text(cfg)}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
