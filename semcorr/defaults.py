@@ -19,6 +19,23 @@ DEFAULT_VIEW_AUGMENT = 0.5
 OBJECTS = ("region", "whole")
 
 
+def check_objects(objects: str, what: str) -> str:
+    """``objects`` when it is one of :data:`OBJECTS`, else ``ValueError`` naming ``what`` (the caller)."""
+    if objects not in OBJECTS:
+        raise ValueError(f"{what}: objects must be one of {OBJECTS}, got {objects!r}")
+    return objects
+
+
+def first_regions(objects: str, requested: str | None = None) -> str:
+    """The first regions a model trained on ``objects`` gets on a novel scene: ``requested`` (``"matcher"``,
+    ``"oracle"`` or ``"whole"``) when given, else the part matcher's for a region model and the whole objects
+    for a whole-object model. A whole-object model given anything but the whole objects is a ``ValueError``."""
+    if objects == "whole" and requested not in (None, "whole"):
+        raise ValueError(f"--novel-roi {requested} gives regions of interaction, but a model trained on the whole "
+                         "objects (objects: whole) must be given the whole objects; drop --novel-roi")
+    return requested or ("whole" if objects == "whole" else "matcher")
+
+
 def reestimate_rounds(model_features: bool, requested: int | None = None, objects: str = "region") -> int:
     """Re-estimation rounds: ``requested`` when given, else the default for a model that does (True) or does
     not see point features; none for a model trained on the whole objects (it has no regions to narrow)."""

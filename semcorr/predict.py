@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, reestimate_rounds)
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -95,10 +95,10 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
     hp = module.hparams
     objects = hp.get("objects", "region")
-    if objects == "whole" and ns.novel_roi == "matcher":
-        raise ValueError(f"{ckpt}: the model was trained on the whole objects (objects: whole), so it must be given "
-                         "the whole objects, not transferred regions; drop --novel-roi matcher")
-    novel_roi = ns.novel_roi or ("whole" if objects == "whole" else "matcher")
+    try:
+        novel_roi = first_regions(objects, ns.novel_roi)
+    except ValueError as exc:
+        raise ValueError(f"{ckpt}: {exc}") from None
     rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate, objects)
     if module.feature_dim and not hp.get("backbone"):
         raise ValueError(f"{ckpt}: the checkpoint has {module.feature_dim}-dimensional features but does not say "

@@ -51,6 +51,11 @@ class Method:
     label: str
     whole_objects: bool = False
 
+    @property
+    def objects(self) -> str:
+        """The model's input kind (``semcorr.defaults.OBJECTS``)."""
+        return "whole" if self.whole_objects else "region"
+
 
 METHODS: dict[str, Method] = {
     "semcorr": Method("semcorr", True, "Ours (semantic)"),
@@ -228,13 +233,13 @@ class Workspace:
         return self._get(("roi", i), lambda: process_demonstration(
             self.demo(i), self.backbone(), self.roi_estimator, self.tracker, feature_cache_dir=self.feature_cache))
 
-    def pair(self, i: int, features: bool, whole_objects: bool = False):
-        """Training pair of demo ``i``: its regions of interaction, or (``whole_objects``) the whole
+    def pair(self, i: int, features: bool, objects: str = "region"):
+        """Training pair of demo ``i``: its regions of interaction, or (``objects="whole"``) the whole
         first-frame object clouds with the same demonstrated motion (memoised)."""
         from semcorr.model.demo_data import training_pair
 
         def make():
-            pair = training_pair(self.demo(i), self.roi(i), "whole" if whole_objects else "region",
+            pair = training_pair(self.demo(i), self.roi(i), objects,
                                  self.backbone() if features else None,
                                  {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone},
                                  feature_cache_dir=self.feature_cache)
@@ -244,7 +249,7 @@ class Workspace:
                                meta={**pair.meta, "backbone": None})
             return pair
 
-        return self._get(("pair", i, features, whole_objects), make)
+        return self._get(("pair", i, features, objects), make)
 
     def scene(self, j: int):
         from semcorr.sim import make_pour_scene, make_rack_scene
@@ -282,17 +287,6 @@ class Workspace:
         return float(self.evaluate(j, T_goal_from_observed).success)
 
 
-def outcome(result: Any) -> dict[str, Any]:
-    """What happened in the simulation, beyond the success rate: for pouring the fractions of balls left in
-    the manipulator (not tilted enough) and spilled beside the target; for the rack where the mug ended."""
-    if hasattr(result, "n_left_in_a"):
-        n = result.n_balls
-        return {"collision": bool(result.collision), "left_in_a": round(result.n_left_in_a / n, 3),
-                "spilled": round(result.n_spilled / n, 3)}
-    return {"collision": bool(result.collision), "on_rack": bool(result.on_rack),
-            "touches_table": bool(result.touches_table), "at_rest": bool(result.at_rest)}
-
-
 def _progress():
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -310,12 +304,12 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
-    pairs = [ws.pair(i, m.features, m.whole_objects) for i in chosen]
+    pairs = [ws.pair(i, m.features, m.objects) for i in chosen]
     one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                         steps=p.steps,
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                         model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
-                        view_augment=p.view_augment, objects="whole" if m.whole_objects else "region")
+                        view_augment=p.view_augment, objects=m.objects)
     t_train = time.perf_counter()
     module, _ = fit_pairs(pairs, one, run_dir)
     t_train = time.perf_counter() - t_train
@@ -347,7 +341,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         result = ws.evaluate(j, pred.T_goal_from_observed)
         success = float(result.success)
         per_pair.append(success)
-        details.append({**detail, **outcome(result), "success": success})
+        details.append({**detail, **result.outcome(), "success": success})
         if seed == 0 and n < cfg.n_pictures:
             picture = draw_prediction(scene, pred, full_a.points, text=f"{method} {shots}-shot: {100 * success:.0f}%")
             _, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))

@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, reestimate_rounds)
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, check_objects, first_regions,
+                              reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -71,18 +72,15 @@ class OneShotConfig:
 
 
     def __post_init__(self) -> None:
-        if self.objects not in OBJECTS:
-            raise ValueError(f"objects must be one of {OBJECTS}, got {self.objects!r}")
+        check_objects(self.objects, "OneShotConfig")
         if self.novel_roi not in (None, "matcher", "oracle", "whole"):
             raise ValueError(f"novel_roi must be 'matcher', 'oracle' or 'whole', got {self.novel_roi!r}")
-        if self.objects == "whole" and self.novel_roi not in (None, "whole"):
-            raise ValueError(f"novel_roi={self.novel_roi!r} gives regions of interaction, but a model trained on "
-                             "the whole objects (objects='whole') must be given the whole objects; drop novel_roi")
+        first_regions(self.objects, self.novel_roi)  # a whole-object model with a region source: ValueError
 
     @property
     def first_regions(self) -> str:
-        """The resolved ``novel_roi``."""
-        return self.novel_roi or ("whole" if self.objects == "whole" else "matcher")
+        """The resolved ``novel_roi`` (:func:`semcorr.defaults.first_regions`)."""
+        return first_regions(self.objects, self.novel_roi)
 
 
 def _log(message: str) -> None:
@@ -298,13 +296,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--reestimate must be >= 0, got {ns.reestimate}")
     if not 0.0 <= ns.view_augment <= 1.0:
         parser.error(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
-    if ns.objects == "whole" and ns.novel_roi not in (None, "whole"):
-        parser.error(f"--novel-roi {ns.novel_roi} gives regions of interaction, but --objects whole trains the model "
-                     "on the whole objects and must predict from them too; drop --novel-roi")
-    cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher, novel_roi=ns.novel_roi,
-                        objects=ns.objects, steps=ns.steps, d_thres=ns.d_thres, seed=ns.seed, refine=ns.refine,
-                        reestimate=ns.reestimate, model_features=ns.model_features,
-                        view_augment=ns.view_augment)
+    try:
+        cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher,
+                            novel_roi=ns.novel_roi, objects=ns.objects, steps=ns.steps, d_thres=ns.d_thres,
+                            seed=ns.seed, refine=ns.refine, reestimate=ns.reestimate,
+                            model_features=ns.model_features, view_augment=ns.view_augment)
+    except ValueError as exc:  # e.g. --objects whole with --novel-roi oracle
+        parser.error(str(exc))
     if ns.paper_size:
         cfg.model_kwargs, cfg.num_points = {}, 512
     run_dir = Path(ns.run_dir or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}")

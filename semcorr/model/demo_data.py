@@ -14,7 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, OBJECTS
+from semcorr.defaults import DEFAULT_BACKBONE, DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, check_objects
 from semcorr.model.data import CrossPoseDataModule, TrainingPair
 
 log = logging.getLogger(__name__)
@@ -31,9 +31,7 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
     """The training pair of demonstration ``demo`` whose region of interaction is ``roi``: the regions
     (``objects="region"``) or the whole first-frame object clouds with the same demonstrated motion and up
     direction (``"whole"``; features from ``backbone``, None = geometry only)."""
-    if objects not in OBJECTS:
-        raise ValueError(f"objects must be one of {OBJECTS}, got {objects!r}")
-    if objects == "whole":
+    if check_objects(objects, "training_pair") == "whole":
         from semcorr.perception.pipeline import demo_clouds
 
         a, b = demo_clouds(demo, backbone, feature_cache_dir=feature_cache_dir)
@@ -68,9 +66,7 @@ class DemoDataModule(CrossPoseDataModule):
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
-        if objects not in OBJECTS:
-            raise ValueError(f"DemoDataModule: objects must be one of {OBJECTS}, got {objects!r}")
-        self.objects = objects
+        self.objects = check_objects(objects, "DemoDataModule")
         self.demo_paths = list(demos)
         self.backbone_name, self.backbone_kwargs = backbone, dict(backbone_kwargs or {})
         self.geometry_only = geometry_only

@@ -8,7 +8,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from semcorr.defaults import OBJECTS
+from semcorr.defaults import check_objects
 from semcorr.geometry import rotation_error_deg, rotation_to_z, transform_points
 from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import create_model
@@ -50,8 +50,7 @@ class CrossPoseModule(L.LightningModule):
         super().__init__()
         if length_scale <= 0:
             raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
-        if objects not in OBJECTS:
-            raise ValueError(f"CrossPoseModule: objects must be one of {OBJECTS}, got {objects!r}")
+        check_objects(objects, "CrossPoseModule")
         self.save_hyperparameters()
         self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
         self.feature_dim = feature_dim

@@ -64,6 +64,11 @@ class PourResult:
         """Balls that left A but did not end inside B (0 on collision: nothing was poured)."""
         return 0 if self.collision else self.n_balls - self.n_inside - self.n_left_in_a
 
+    def outcome(self) -> dict:
+        """Where the balls went, as fractions: left in A (not tilted enough) and spilled beside B."""
+        return {"collision": bool(self.collision), "left_in_a": round(self.n_left_in_a / self.n_balls, 3),
+                "spilled": round(self.n_spilled / self.n_balls, 3)}
+
 
 def ball_grid(geom: MugGeometry, n: int | None, radius: float, margin: float = 0.001) -> np.ndarray:
     """(n, 3) ball centres inside a mug's cavity (mug frame, metres), lowest layers first (all if n is None).
@@ -150,7 +155,7 @@ def evaluate_pour(mug_a: ObjectAsset, mug_b: ObjectAsset, T_world_from_a: np.nda
             if np.all((speed < 0.02) | missed | caught):
                 break
         pos = np.array([c.getBasePositionAndOrientation(b)[0] for b in balls])
-    in_b = inside_mug(gb, transform_points(np.linalg.inv(T_b), pos))
+    in_b = inside_mug(gb, transform_points(T_b_from_world, pos))
     left = inside_mug(ga, transform_points(np.linalg.inv(T_a), pos)) & ~in_b
     n_in = int(in_b.sum())
     return PourResult(n_in / config.n_balls, n_in, config.n_balls, False, depth, time.perf_counter() - t_start,

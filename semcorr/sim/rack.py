@@ -44,6 +44,11 @@ class RackResult:
     wall_s: float
     cpu_s: float  # process CPU time (meaningful on a shared machine)
 
+    def outcome(self) -> dict:
+        """Where the mug ended."""
+        return {"collision": bool(self.collision), "on_rack": bool(self.on_rack),
+                "touches_table": bool(self.touches_table), "at_rest": bool(self.at_rest)}
+
 
 def evaluate_rack(mug: ObjectAsset, rack: ObjectAsset, T_world_from_mug: np.ndarray, T_world_from_rack: np.ndarray,
                   config: RackConfig = RackConfig(), T_world_from_camera: np.ndarray | None = None) -> RackResult:
