@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from semcorr.bench.mug import METHODS, summarise, train_indices
@@ -117,3 +119,35 @@ def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
     for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
+    """Mug-Rack as in TAX-Pose / NDF by default: one rack with one peg at a fixed place, the pool filled
+    with scenes of the mugs at their own poses; ``--rack-placement random`` moves the rack again."""
+    from semcorr.bench.mug import BenchConfig, Workspace, _parse
+
+    out = tmp_path / "rack"
+    assert main(["bench", "mug-rack", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods", "taxpose",
+                 "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["task"] == "mug-rack"
+    assert results["rack"] == {"n_racks": 1, "rack_pegs": 1, "rack_placement": "fixed"}
+    assert results["oracle"]["mean"] == 1.0  # the scripted hang works on every test pair
+    assert "Racks: 1, 1 peg each, standing at a fixed place." in (out / "results.md").read_text()
+    record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
+    assert record["config"]["rack_placement"] == "fixed" and len(record["per_pair"]) == 2
+    assert all({"on_rack", "touches_table", "at_rest"} <= set(d) for d in record["details"])
+
+    cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(out), "--rack-placement", "random",
+                                 "--racks", "2", "--rack-pegs", "0"])
+    assert (cfg.rack_placement, cfg.profile.n_racks, cfg.profile.rack_pegs) == ("random", 2, None)
+    ws = Workspace(cfg, tmp_path / "ws")
+    assert len({r.name for _, r in ws.train_pool}) == 2
+    fixed = Workspace(BenchConfig(task="mug-rack", profile=replace(cfg.profile, n_racks=1, rack_pegs=1,
+                                                                   n_train_pairs=3)), tmp_path / "ws2")
+    assert len(fixed.train_pool) == 3 and len({r.name for _, r in fixed.train_pool}) == 1
+    poses = [np.asarray(fixed.demo(i).meta["T_world_from_b"]) for i in range(2)]
+    np.testing.assert_allclose(poses[0], poses[1])
+    with pytest.raises(ValueError, match="--racks"):
+        _parse("mug-rack", ["--out", str(out), "--racks", "0"])

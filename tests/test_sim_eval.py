@@ -191,3 +191,26 @@ def test_pour_approach_side(assets, approach):
         assert cos > np.cos(np.radians(5)), f"seed {seed}: A's body is {np.degrees(np.arccos(cos)):.1f}° off"
     with pytest.raises(ValueError, match="pour_approach"):
         _sample_layout("pour", a, b, np.random.default_rng(0), DemoConfig(pour_approach="sideways"))
+
+
+def test_fixed_rack_placement(assets):
+    """``rack_placement="fixed"`` stands the rack at the same place in every scene, its first peg along
+    ``rack_peg_azimuth_deg``; the mug's pose still varies and the oracle still hangs it on that peg."""
+    from semcorr.sim.demos import DemoConfig, _sample_layout
+
+    mug, rack = assets["test"][0], assets["racks"][1]
+    cfg = DemoConfig(rack_placement="fixed", rack_xy=(0.02, 0.1), rack_peg_azimuth_deg=-40.0)
+    layouts = [_sample_layout("rack", mug, rack, np.random.default_rng(seed), cfg) for seed in range(3)]
+    peg = rack_params(rack).pegs[0]
+    for lay in layouts:
+        np.testing.assert_allclose(lay.T_b, layouts[0].T_b, atol=1e-12)
+        np.testing.assert_allclose(lay.T_b[:2, 3], [0.02, 0.1])
+        _, d = peg.start_and_direction()
+        d_world = lay.T_b[:3, :3] @ d
+        assert np.degrees(np.arctan2(d_world[1], d_world[0])) == pytest.approx(-40.0, abs=1e-6)
+        assert np.linalg.norm(lay.T_a[:2, 3] - lay.T_b[:2, 3]) >= cfg.min_separation
+    assert len({tuple(np.round(lay.T_a[:3, 3], 6)) for lay in layouts}) == 3  # the mug moves
+    free = [_sample_layout("rack", mug, rack, np.random.default_rng(seed), DemoConfig()) for seed in range(2)]
+    assert not np.allclose(free[0].T_b, free[1].T_b)  # the default places the rack at random
+    with pytest.raises(ValueError, match="rack_placement"):
+        _sample_layout("rack", mug, rack, np.random.default_rng(0), DemoConfig(rack_placement="left"))

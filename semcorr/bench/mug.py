@@ -2,7 +2,9 @@
 
 For each method, shot count k and seed s: k training pairs are drawn at random (from seed and k only, so
 every method sees the same data) from the training pool (5 train-family mugs → 25 ordered pairs for
-Mug-Pour; 5 mugs × 5 racks for Mug-Rack), one demonstration each; a model is fitted (same steps, batch and
+Mug-Pour; for Mug-Rack, as in TAX-Pose / NDF, one rack with one peg standing at a fixed place and 5 mugs, each
+in 5 scenes with their own initial mug pose — ``--racks N`` and ``--rack-placement random`` make it harder),
+one demonstration each; a model is fitted (same steps, batch and
 random SE(3) augmentation for every method) and evaluated on the test pairs (test-family mugs) in
 simulation. Methods: ``semcorr`` (backbone features), ``semcorr-nosem`` (geometry only, C = 0), both on
 the regions of interaction; ``taxpose``, the baseline as TAX-Pose works: geometry only, trained and tested
@@ -82,7 +84,10 @@ class Profile:
     part_matcher: str = "affcorrs"
     part_matcher_kwargs: dict = field(default_factory=dict)
     n_mugs: int = 5  # per family
-    n_racks: int = 5  # Mug-Rack: pool = mugs × racks
+    #: Mug-Rack: racks 0..n_racks-1; the pool is mugs × racks, repeated (each copy with its own scene seed)
+    #: up to the number of pairs
+    n_racks: int = 1
+    rack_pegs: int | None = 1  # pegs per rack (None: 1–3, drawn per rack)
     n_train_pairs: int = 25
     n_test_pairs: int = 25
     steps: int = 1000
@@ -127,6 +132,8 @@ class BenchConfig:
     d_thres: float = 0.03
     tracker: str = "ground_truth"
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
+    #: Mug-Rack: where the rack stands in every scene (``semcorr.sim.DemoConfig.rack_placement``)
+    rack_placement: str = "fixed"
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
 
     def region_source(self, method: str) -> str:
@@ -152,10 +159,17 @@ class BenchConfig:
                         else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "whole_objects": METHODS[method].whole_objects,
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
-            "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, "n_racks": p.n_racks,
+            "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, **self.rack_key(),
             "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
         }
+
+    def rack_key(self) -> dict[str, Any]:
+        """What the rack scenes depend on (empty for Mug-Pour)."""
+        if self.task != "mug-rack":
+            return {}
+        return {"n_racks": self.profile.n_racks, "rack_pegs": self.profile.rack_pegs,
+                "rack_placement": self.rack_placement}
 
     def test_indices(self) -> list[int]:
         n = self.profile.n_test_pairs
@@ -194,8 +208,10 @@ class Workspace:
         mugs = generate_mugs(family, p.n_mugs, seed=0)
         if self.cfg.task == "mug-pour":
             return [(a, b) for a in mugs for b in mugs]
-        racks = [generate_rack(i, seed=0) for i in range(p.n_racks)]
-        return [(m, r) for m in mugs for r in racks]
+        racks = [generate_rack(i, seed=0, n_pegs=p.rack_pegs) for i in range(p.n_racks)]
+        base = [(m, r) for m in mugs for r in racks]
+        copies = -(-max(p.n_train_pairs, p.n_test_pairs) // len(base))
+        return [pair for _ in range(copies) for pair in base]
 
     def _get(self, key, make):
         if key not in self._memo:
@@ -206,7 +222,7 @@ class Workspace:
     def sim_config(self):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=self.cfg.setting, render_trajectory=False)
+        return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement)
 
     def backbone(self):
         from semcorr.registry import create_backbone
@@ -373,7 +389,7 @@ def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -
 def oracle_success(ws: Workspace) -> dict[str, Any]:
     """Mean success of the oracle interaction pose on the test pairs (cached under OUT/cache)."""
     key = {"task": ws.cfg.task, "setting": ws.cfg.setting, "test_pairs": ws.cfg.test_indices(),
-           "n_mugs": ws.cfg.profile.n_mugs, "n_racks": ws.cfg.profile.n_racks}
+           "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.rack_key()}
     path = ws.out / "cache" / "oracle.json"
     if path.exists():
         cached = json.loads(path.read_text())
@@ -402,6 +418,16 @@ def _inputs_text(cfg: BenchConfig) -> str:
     return "; ".join(one(m) for m in cfg.methods)
 
 
+def _rack_text(cfg: BenchConfig) -> str:
+    """The Mug-Rack scenes in words (empty for Mug-Pour)."""
+    if cfg.task != "mug-rack":
+        return ""
+    p = cfg.profile
+    pegs = "1–3 pegs each" if p.rack_pegs is None else f"{p.rack_pegs} peg{'s' if p.rack_pegs != 1 else ''} each"
+    where = "at a fixed place" if cfg.rack_placement == "fixed" else "at a random place and yaw per scene"
+    return f" Racks: {p.n_racks}, {pegs}, standing {where}."
+
+
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
     import matplotlib
@@ -414,7 +440,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}; "
-             f"test input: {_inputs_text(cfg)}. Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
@@ -530,7 +556,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
-        "n_test_pairs": len(cfg.test_indices()),
+        "n_test_pairs": len(cfg.test_indices()), **({"rack": cfg.rack_key()} if cfg.task == "mug-rack" else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "oracle": oracle, "runs": {"trained": trained, "resumed": done},
         "seconds": round(time.perf_counter() - t0, 1),
@@ -566,6 +592,16 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--view-augment", type=float, default=None, metavar="P",
                         help="probability of the training-time view augmentation per object (default: the "
                              f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
+    if task == "mug-rack":
+        from semcorr.sim.demos import RACK_PLACEMENTS
+
+        parser.add_argument("--rack-placement", choices=RACK_PLACEMENTS, default="fixed",
+                            help="fixed: the rack stands at one place with its peg towards the camera's right, as in "
+                                 "TAX-Pose / NDF (default); random: random place and yaw in every scene")
+        parser.add_argument("--racks", type=int, default=None, metavar="N",
+                            help="racks 0..N-1 in the pool (default: the profile's, 1 for cpu)")
+        parser.add_argument("--rack-pegs", type=int, default=None, metavar="K",
+                            help="pegs per rack (default: the profile's, 1 for cpu; 0 = 1–3 drawn per rack)")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
     ns = parser.parse_args(argv)
@@ -592,10 +628,19 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if not 0.0 <= ns.view_augment <= 1.0:
             raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
         profile.view_augment = ns.view_augment
+    if task == "mug-rack":
+        if ns.racks is not None:
+            if ns.racks < 1:
+                raise ValueError(f"--racks must be >= 1, got {ns.racks}")
+            profile.n_racks = ns.racks
+        if ns.rack_pegs is not None:
+            if ns.rack_pegs < 0:
+                raise ValueError(f"--rack-pegs must be >= 0 (0 = drawn), got {ns.rack_pegs}")
+            profile.rack_pegs = ns.rack_pegs or None
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, reestimate=ns.reestimate, novel_roi=ns.novel_roi,
-                      jobs=ns.jobs)
+                      jobs=ns.jobs, rack_placement=getattr(ns, "rack_placement", "fixed"))
     return cfg, Path(ns.out)
 
 

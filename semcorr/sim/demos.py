@@ -51,6 +51,12 @@ class DemoConfig:
     #: without handle geometry fall back to the next) or ``"toward_manipulator"`` (the side facing A's
     #: initial position, which depends on the layout only)
     pour_approach: str = "away_from_handle"
+    #: where a rack stands: ``"random"`` (random table position and yaw, like a mug) or ``"fixed"``
+    #: (the Mug-Rack setting of TAX-Pose / NDF: the rack always stands at ``rack_xy`` with its first peg
+    #: pointing along ``rack_peg_azimuth_deg``, about +z from +x; only the mug's pose varies)
+    rack_placement: str = "random"
+    rack_xy: tuple[float, float] = (0.0, 0.12)
+    rack_peg_azimuth_deg: float = -30.0
 
 
 @lru_cache(maxsize=64)
@@ -105,6 +111,7 @@ class _Layout:
 
 
 POUR_APPROACHES = ("away_from_handle", "toward_manipulator")
+RACK_PLACEMENTS = ("random", "fixed")
 
 
 def _approach_yaw(b: ObjectAsset, T_b: np.ndarray, xy_a, approach: str) -> float:
@@ -121,8 +128,13 @@ def _approach_yaw(b: ObjectAsset, T_b: np.ndarray, xy_a, approach: str) -> float
 
 def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Generator, cfg: DemoConfig) -> _Layout:
     w = cfg.workspace_half
+    if cfg.rack_placement not in RACK_PLACEMENTS:
+        raise ValueError(f"DemoConfig.rack_placement must be one of {RACK_PLACEMENTS}, got {cfg.rack_placement!r}")
     sep = cfg.min_separation if task == "pour" else max(cfg.min_separation, rack_params(b).base_half + 0.15)
     xy_b = rng.uniform(-w, w, 2)
+    fixed = task == "rack" and cfg.rack_placement == "fixed"
+    if fixed:
+        xy_b = np.asarray(cfg.rack_xy, float)
     for _ in range(200):
         xy_a = rng.uniform(-w, w, 2)
         if np.linalg.norm(xy_a - xy_b) >= sep:
@@ -130,7 +142,10 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     else:
         raise ValueError(f"cannot place objects {sep:.2f} m apart in a {2 * w} m workspace; raise "
                          "DemoConfig.workspace_half or lower min_separation")
-    R_b = Rotation.from_euler("z", rng.uniform(-np.pi, np.pi)).as_matrix()
+    yaw_b = rng.uniform(-np.pi, np.pi)  # drawn in either case, so the other draws do not shift
+    if fixed:
+        yaw_b = np.deg2rad(cfg.rack_peg_azimuth_deg) - rack_params(b).pegs[0].yaw
+    R_b = Rotation.from_euler("z", yaw_b).as_matrix()
     T_b = _pose(R_b, [xy_b[0], xy_b[1], 0.0])
     T_a = _place(a, xy_a, _initial_rotation(rng, cfg.setting))
     extra = {}
