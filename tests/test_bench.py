@@ -62,6 +62,10 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
     assert "`semcorr` oracle regions; `taxpose` whole objects" in md
+    assert "| mouth offset | tilt error |" in md
+    for d in json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["details"]:
+        assert d["mouth_offset_mm"] >= 0 and -180 <= d["tilt_err_deg"] <= 180  # the mouth against the oracle's
+    assert results["diagnostics"]["taxpose"]["1"]["predictions"] == 2
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pictures = list((out / "pictures").rglob("*.png"))
     assert pictures, "no prediction pictures written"
@@ -137,7 +141,11 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     assert "Racks: 1, 1 peg each, standing at a fixed place." in (out / "results.md").read_text()
     record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
     assert record["config"]["rack_placement"] == "fixed" and len(record["per_pair"]) == 2
-    assert all({"on_rack", "touches_table", "at_rest"} <= set(d) for d in record["details"])
+    assert all({"on_rack", "touches_table", "at_rest", "handle_view_deg"} <= set(d) for d in record["details"])
+    assert len(record["train_handle_view_deg"]) == 1 and 0 <= record["train_handle_view_deg"][0] <= 180
+    diag = results["diagnostics"]["taxpose"]["1"]
+    assert diag["predictions"] == 2 and diag["n_near_view"] + diag["n_far_view"] == 2
+    assert "success, near view" in (out / "results.md").read_text()
 
     cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(out), "--rack-placement", "random",
                                  "--racks", "2", "--rack-pegs", "0"])

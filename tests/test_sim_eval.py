@@ -214,3 +214,28 @@ def test_fixed_rack_placement(assets):
     assert not np.allclose(free[0].T_b, free[1].T_b)  # the default places the rack at random
     with pytest.raises(ValueError, match="rack_placement"):
         _sample_layout("rack", mug, rack, np.random.default_rng(0), DemoConfig(rack_placement="left"))
+
+
+def test_pour_pose_error_and_handle_view(assets):
+    """The mouth offset is zero at the oracle pose and equals a horizontal shift of it; tilting further adds
+    to the tilt error; the handle-view angle is 0 facing the camera and 180 behind the body."""
+    from semcorr.sim.oracle import handle_view_deg, pour_pose_error
+
+    a, b = assets["train"]
+    goal = pour_pose(a, b, T_B)
+    zero = pour_pose_error(a, goal, goal)
+    assert zero == {"mouth_offset_mm": 0.0, "mouth_height_mm": 0.0, "tilt_deg": pytest.approx(115.0, abs=0.1),
+                    "tilt_err_deg": 0.0}
+    moved = _T([0.012, -0.016, 0.003]) @ goal
+    err = pour_pose_error(a, moved, goal)
+    assert err["mouth_offset_mm"] == pytest.approx(20.0, abs=0.1) and err["mouth_height_mm"] == pytest.approx(3.0)
+    mouth = goal @ np.array([0, 0, a.geometry.rim_height, 1.0])
+    tilted = _T(mouth[:3]) @ _T([0, 0, 0], Rotation.from_euler("y", 0.2).as_matrix()) @ _T(-mouth[:3]) @ goal
+    assert abs(pour_pose_error(a, tilted, goal)["tilt_err_deg"]) > 5  # turned about the mouth: tilt changes only
+    assert pour_pose_error(a, tilted, goal)["mouth_offset_mm"] == pytest.approx(0.0, abs=0.1)
+    hc = np.asarray(a.geometry.handle_center)
+    yaw = np.arctan2(hc[1], hc[0])
+    T_mug = _T([0.0, 0.0, 0.0], Rotation.from_euler("z", -yaw).as_matrix())  # handle towards +x
+    assert handle_view_deg(a, T_mug, _T([1.0, 0.0, 0.8])) == pytest.approx(0.0, abs=0.1)
+    assert handle_view_deg(a, T_mug, _T([-1.0, 0.0, 0.8])) == pytest.approx(180.0, abs=0.1)
+    assert handle_view_deg(a, T_mug, _T([0.0, 1.0, 0.8])) == pytest.approx(90.0, abs=0.1)

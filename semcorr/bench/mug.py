@@ -15,7 +15,9 @@ the whole objects like ``taxpose``.
 Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
 seed<s>.json`` and skipped on the next run when its config matches. Demonstrations, scenes and features are
 computed lazily, once per run (feature maps cached under ``OUT/cache/features``). Outputs: ``results.json``,
-``results.md``, ``success_vs_shots.png`` and a few prediction pictures under ``pictures/``.
+``results.md`` (with a failure-analysis table: where the balls or the mug went, the mouth's offset and
+tilt error for Mug-Pour, success by how the test view of the handle compares with the demonstrations' for
+Mug-Rack), ``success_vs_shots.png`` and a few prediction pictures under ``pictures/``.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pour_score,
-                                   rack_score)
+from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
+                                   pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_VIEW_AUGMENT, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
@@ -357,7 +359,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         result = ws.evaluate(j, pred.T_goal_from_observed)
         success = float(result.success)
         per_pair.append(success)
-        details.append({**detail, **result.outcome(), "success": success})
+        details.append({**detail, **pose_diagnostics(scene, pred.T_goal_from_observed), **result.outcome(),
+                        "success": success})
         if seed == 0 and n < cfg.n_pictures:
             picture = draw_prediction(scene, pred, full_a.points, text=f"{method} {shots}-shot: {100 * success:.0f}%")
             _, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
@@ -367,6 +370,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     return {
         "method": method, "shots": shots, "seed": seed, "train_pairs": chosen,
         "train_pair_names": [pair.meta["source"] for pair in pairs],
+        **({"train_handle_view_deg": [pose_diagnostics(ws.demo(i))["handle_view_deg"] for i in chosen]}
+           if cfg.task == "mug-rack" else {}),
         "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
         "details": details,
         "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
@@ -405,6 +410,69 @@ def summarise(per_seed: list[float]) -> dict[str, Any]:
     x = np.asarray(per_seed, float)
     stderr = float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
     return {"mean": float(x.mean()), "stderr": stderr, "per_seed": [float(v) for v in x]}
+
+
+#: a test scene sees the handle "as a demonstration did" when their handle_view_deg differ by at most this
+NEAR_VIEW_DEG = 45.0
+
+
+def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Failure analysis over the per-prediction ``details`` of ``runs`` (one method and shot count, all
+    seeds). Mug-Pour: median mouth offset (mm) and absolute tilt error (deg), mean balls left in A and
+    spilled, collisions. Mug-Rack: outcome counts, and the success rate on test scenes that see the handle
+    within :data:`NEAR_VIEW_DEG` of a training demonstration's view (``near``) or not (``far``)."""
+    details = [d for r in runs for d in r.get("details", [])]
+    if not details:
+        return {}
+    out: dict[str, Any] = {"predictions": len(details), "collisions": sum(bool(d.get("collision")) for d in details)}
+    if task == "mug-pour":
+        for key, name in (("mouth_offset_mm", "median_mouth_offset_mm"), ("tilt_err_deg", "median_abs_tilt_err_deg")):
+            vals = [abs(d[key]) for d in details if key in d]
+            out[name] = round(float(np.median(vals)), 1) if vals else None
+        for key in ("left_in_a", "spilled"):
+            vals = [d[key] for d in details if key in d]
+            out[f"mean_{key}"] = round(float(np.mean(vals)), 3) if vals else None
+        return out
+    out["on_rack"] = sum(bool(d.get("on_rack")) for d in details)
+    out["touches_table"] = sum(bool(d.get("touches_table")) for d in details)
+    for name in ("near", "far"):
+        out[f"success_{name}_view"], out[f"n_{name}_view"] = None, 0
+    split: dict[str, list[float]] = {"near": [], "far": []}
+    for r in runs:
+        train = r.get("train_handle_view_deg") or []
+        for d in r.get("details", []):
+            if train and "handle_view_deg" in d:
+                near = min(abs(d["handle_view_deg"] - t) for t in train) <= NEAR_VIEW_DEG
+                split["near" if near else "far"].append(float(d["success"]))
+    for name, vals in split.items():
+        out[f"n_{name}_view"] = len(vals)
+        out[f"success_{name}_view"] = round(float(np.mean(vals)), 3) if vals else None
+    return out
+
+
+def _diagnostics_lines(cfg: BenchConfig, results: dict[str, Any]) -> list[str]:
+    diag = results.get("diagnostics", {})
+    rows = [(m, k, diag[m][k]) for m in diag for k in diag[m] if diag[m][k]]
+    if not rows:
+        return []
+    pct = lambda v: "–" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+    if cfg.task == "mug-pour":
+        lines = ["Where the balls go (all seeds; the mouth's horizontal offset and the tilt error against the oracle "
+                 "pose, medians):", "", "| method | shots | mouth offset | tilt error | left in A | spilled | collisions |",
+                 "|---|---|---|---|---|---|---|"]
+        for m, k, d in rows:
+            lines.append(f"| `{m}` | {k} | {d['median_mouth_offset_mm']} mm | {d['median_abs_tilt_err_deg']}° | "
+                         f"{pct(d['mean_left_in_a'])} | {pct(d['mean_spilled'])} | {d['collisions']}/{d['predictions']} |")
+    else:
+        lines = [f"Where the mugs go (all seeds), and success split by whether the test scene sees the handle within "
+                 f"{NEAR_VIEW_DEG:.0f}° of a demonstration's view (handle_view_deg):", "",
+                 "| method | shots | on rack | touches table | collisions | success, near view | success, far view |",
+                 "|---|---|---|---|---|---|---|"]
+        for m, k, d in rows:
+            lines.append(f"| `{m}` | {k} | {d['on_rack']}/{d['predictions']} | {d['touches_table']}/{d['predictions']} | "
+                         f"{d['collisions']}/{d['predictions']} | {pct(d['success_near_view'])} (n={d['n_near_view']}) | "
+                         f"{pct(d['success_far_view'])} (n={d['n_far_view']}) |")
+    return [*lines, ""]
 
 
 def _inputs_text(cfg: BenchConfig) -> str:
@@ -451,6 +519,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
         lines.append(f"| {METHODS[method].label} (`{method}`) | " + " | ".join(cells) + f" | {ref_text} |")
     lines += ["", "Paper (Fig. 5 / section V-B): Mug-Pour 66/68/78 % vs TAX-Pose 53/55/56 % (1/2/5 shots); "
               "Mug-Rack arbitrary 78 % vs 41 %, upright 100 % both.", ""]
+    lines += _diagnostics_lines(cfg, results)
     atomic_write_text(out / "results.md", "\n".join(lines))
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
@@ -558,6 +627,8 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": cfg.rack_key()} if cfg.task == "mug-rack" else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
+        "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
+                            for k in cfg.shots} for m in cfg.methods},
         "oracle": oracle, "runs": {"trained": trained, "resumed": done},
         "seconds": round(time.perf_counter() - t0, 1),
     }

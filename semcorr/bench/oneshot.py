@@ -136,6 +136,27 @@ def rack_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
                          np.asarray(scene.meta["T_world_from_b"], float))
 
 
+def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = None, asset_cache=None) -> dict:
+    """Task geometry of a simulated scene's prediction, for failure analysis: Mug-Pour, where the moved
+    manipulator's mouth and tilt end up against the oracle's (:func:`semcorr.sim.oracle.pour_pose_error`);
+    Mug-Rack, how the camera sees the mug's handle (:func:`semcorr.sim.oracle.handle_view_deg`, which needs
+    no prediction: pass None)."""
+    from semcorr.sim import asset_from_meta
+    from semcorr.sim.oracle import handle_view_deg, pour_pose_error
+
+    meta = scene_or_demo.meta
+    mug = asset_from_meta(meta["asset_a"], asset_cache)
+    if mug.geometry is None or (meta["task"] == "rack" and mug.geometry.handle_center is None):
+        return {}  # a user object without mug geometry: nothing to measure
+    if meta["task"] == "rack":
+        return {"handle_view_deg": handle_view_deg(mug, np.asarray(meta["T_world_from_a"], float),
+                                                   np.asarray(meta["T_world_from_camera"], float))}
+    if T_goal_from_observed is None:
+        raise ValueError("pose_diagnostics: a Mug-Pour scene needs the predicted T_goal_from_observed")
+    return pour_pose_error(mug, scene_goal_world(scene_or_demo, T_goal_from_observed),
+                           np.asarray(meta["T_world_from_a_goal"], float))
+
+
 def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path)."""
     import lightning as L

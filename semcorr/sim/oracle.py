@@ -7,6 +7,9 @@
 * Hanging (:func:`hang_pose`): A's handle opening axis (+y) is aligned with a peg, the opening threaded onto
   the peg ``post_clearance`` m beyond A's body radius from the post, rotated about the peg so A's centre of
   mass hangs below the opening, and the opening's far edge rests ``gap`` m above the peg.
+
+For failure analysis: :func:`pour_pose_error` (where a pouring pose puts A's mouth and how far it tilts,
+against the oracle's) and :func:`handle_view_deg` (how a camera sees a mug's handle).
 """
 
 from __future__ import annotations
@@ -92,3 +95,39 @@ def hang_pose(mug: ObjectAsset, rack: ObjectAsset | RackParams, T_world_from_rac
     peg_point = start + d * along
     T_rack_from_mug = _T(R, peg_point - R @ contact_local)
     return np.asarray(T_world_from_rack) @ T_rack_from_mug
+
+
+def _tilt_deg(T_world_from_mug: np.ndarray) -> float:
+    """Angle (deg) of a mug's axis (+z) from the world's vertical."""
+    return float(np.degrees(np.arccos(np.clip(np.asarray(T_world_from_mug, float)[2, 2], -1.0, 1.0))))
+
+
+def pour_pose_error(mug_a: ObjectAsset, T_world_from_a: np.ndarray, T_world_from_a_oracle: np.ndarray
+                    ) -> dict[str, float]:
+    """Where a pouring pose of A puts its mouth, against the oracle's pose (all (4, 4) world poses).
+
+    ``mouth_offset_mm``: horizontal distance (mm) between A's mouth centre (rim top, on its axis) at the pose
+    and at the oracle pose; ``mouth_height_mm``: the pose's mouth centre minus the oracle's, along world z;
+    ``tilt_deg`` / ``tilt_err_deg``: A's axis from the vertical at the pose, and minus the oracle's tilt."""
+    mouth = np.array([0.0, 0.0, mug_a.require_geometry("pour_pose_error").rim_height, 1.0])
+    d = (np.asarray(T_world_from_a, float) @ mouth - np.asarray(T_world_from_a_oracle, float) @ mouth)[:3]
+    tilt = _tilt_deg(T_world_from_a)
+    return {"mouth_offset_mm": round(1000 * float(np.linalg.norm(d[:2])), 1),
+            "mouth_height_mm": round(1000 * float(d[2]), 1),
+            "tilt_deg": round(tilt, 1), "tilt_err_deg": round(tilt - _tilt_deg(T_world_from_a_oracle), 1)}
+
+
+def handle_view_deg(mug: ObjectAsset, T_world_from_mug: np.ndarray, T_world_from_camera: np.ndarray) -> float:
+    """Angle (deg) between the direction from a mug's axis to its handle and the direction from the mug to
+    the camera, both in the horizontal plane (world): 0 = the handle faces the camera, 180 = it is behind the
+    body (90 when the handle points straight up or down). Tells how a scene's view of the handle differs
+    from a demonstration's."""
+    g = mug.require_geometry("handle_view_deg")
+    if g.handle_center is None:
+        raise ValueError(f"handle_view_deg needs handle_center in the geometry of {mug.name!r}")
+    T = np.asarray(T_world_from_mug, float)
+    h = T[:3, :3] @ np.array([g.handle_center[0], g.handle_center[1], 0.0])
+    c = np.asarray(T_world_from_camera, float)[:3, 3] - T[:3, 3]
+    h, c = h[:2], c[:2]
+    cos = float(h @ c / max(np.linalg.norm(h) * np.linalg.norm(c), 1e-12))
+    return round(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))), 1)
