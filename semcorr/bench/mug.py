@@ -435,8 +435,6 @@ def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
         return out
     out["on_rack"] = sum(bool(d.get("on_rack")) for d in details)
     out["touches_table"] = sum(bool(d.get("touches_table")) for d in details)
-    for name in ("near", "far"):
-        out[f"success_{name}_view"], out[f"n_{name}_view"] = None, 0
     split: dict[str, list[float]] = {"near": [], "far": []}
     for r in runs:
         train = r.get("train_handle_view_deg") or []
@@ -625,7 +623,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
-        "n_test_pairs": len(cfg.test_indices()), **({"rack": cfg.rack_key()} if cfg.task == "mug-rack" else {}),
+        "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
                             for k in cfg.shots} for m in cfg.methods},
@@ -711,7 +709,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, reestimate=ns.reestimate, novel_roi=ns.novel_roi,
-                      jobs=ns.jobs, rack_placement=getattr(ns, "rack_placement", "fixed"))
+                      jobs=ns.jobs, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
     return cfg, Path(ns.out)
 
 

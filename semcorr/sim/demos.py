@@ -130,9 +130,10 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     w = cfg.workspace_half
     if cfg.rack_placement not in RACK_PLACEMENTS:
         raise ValueError(f"DemoConfig.rack_placement must be one of {RACK_PLACEMENTS}, got {cfg.rack_placement!r}")
-    sep = cfg.min_separation if task == "pour" else max(cfg.min_separation, rack_params(b).base_half + 0.15)
+    rack = rack_params(b) if task == "rack" else None
+    sep = cfg.min_separation if rack is None else max(cfg.min_separation, rack.base_half + 0.15)
     xy_b = rng.uniform(-w, w, 2)
-    fixed = task == "rack" and cfg.rack_placement == "fixed"
+    fixed = rack is not None and cfg.rack_placement == "fixed"
     if fixed:
         xy_b = np.asarray(cfg.rack_xy, float)
     for _ in range(200):
@@ -144,7 +145,7 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
                          "DemoConfig.workspace_half or lower min_separation")
     yaw_b = rng.uniform(-np.pi, np.pi)  # drawn in either case, so the other draws do not shift
     if fixed:
-        yaw_b = np.deg2rad(cfg.rack_peg_azimuth_deg) - rack_params(b).pegs[0].yaw
+        yaw_b = np.deg2rad(cfg.rack_peg_azimuth_deg) - rack.pegs[0].yaw
     R_b = Rotation.from_euler("z", yaw_b).as_matrix()
     T_b = _pose(R_b, [xy_b[0], xy_b[1], 0.0])
     T_a = _place(a, xy_a, _initial_rotation(rng, cfg.setting))
@@ -153,9 +154,8 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
         T_b = _place(b, xy_b, R_b, clearance=0.0)
         T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
     else:
-        n_pegs = len(rack_params(b).pegs)
-        peg = int(rng.integers(n_pegs))
-        T_goal = hang_pose(a, b, T_b, peg=peg)
+        peg = int(rng.integers(len(rack.pegs)))
+        T_goal = hang_pose(a, rack, T_b, peg=peg)
         extra["peg"] = peg
     target = 0.5 * (T_a[:3, 3] + T_b[:3, 3])
     target[2] = 0.08 if task == "pour" else 0.12
