@@ -5,10 +5,16 @@ processed into 2-D RoI masks (ground-truth tracker, ``closest_contact`` RoI, geo
 of test-family mugs gets its own oracle demonstration, processed the same way: its first frame is the
 novel image, its RoI masks are the truth. Every matcher transfers the training demo's manipulator (A) and
 manipulandum (B) RoI masks onto the novel first image, object masks given; reported: IoU per role, mean
-IoU, precision / recall of the predicted mask, score and seconds per match, and as a reference the IoU
-of predicting the whole novel object.
+IoU, precision / recall of the predicted mask, score and seconds per match, and two references: the IoU
+of predicting the whole novel object, and ``registration at the true rotation`` — the ``registration``
+matcher's 3-D transfer started from the simulator's true rotation between the two objects (one hypothesis,
+ICP still fits translation and scale). The latter bounds what any transfer of the demo's single view can
+reach: the demo shows only part of the region, and a novel mug of other proportions has its own region.
 
     OMP_NUM_THREADS=1 python benchmarks/part_matcher_iou.py --pairs 10 --out /tmp/part_matcher_iou.json
+    # the 3-D matcher alone, rotations searched over the whole sphere instead of about the table's up:
+    OMP_NUM_THREADS=1 python benchmarks/part_matcher_iou.py --pairs 10 --matchers registration \
+        --matcher-kwargs '{"registration": {"rotations": "any"}}'
     # plain AffCorrs (no spatial context, no area prior), for comparison:
     OMP_NUM_THREADS=1 python benchmarks/part_matcher_iou.py --pairs 10 --matchers affcorrs \
         --matcher-kwargs '{"affcorrs": {"context_weight": 0, "area_prior": 0}}'
@@ -31,18 +37,24 @@ import numpy as np
 
 from semcorr.inference import mask_iou
 from semcorr.paths import atomic_write_text
+from semcorr.types import DepthView
 
 ROLES = ("manipulator", "manipulandum")
+WHOLE = "whole_object (reference)"
+TRUE_ROTATION = "registration at the true rotation (reference)"
 
 
 @dataclass
 class RoICase:
-    """First-frame image of a simulated pour demo with object masks and 2-D RoI masks ((H, W) bool)."""
+    """First-frame image of a simulated pour demo with object masks and 2-D RoI masks ((H, W) bool), its depth
+    (with the table normal as up) and the true (4, 4) ``T_camera_from_object`` of each role."""
 
     name: str
     image: np.ndarray
     object_masks: dict[str, np.ndarray]
     roi_masks: dict[str, np.ndarray]
+    depth: DepthView
+    T_camera_from_object: dict[str, np.ndarray]
 
 
 def make_case(family: str, index_a: int, index_b: int, seed: int, asset_dir: str, n_mugs: int = 5) -> RoICase:
@@ -57,20 +69,44 @@ def make_case(family: str, index_a: int, index_b: int, seed: int, asset_dir: str
     roi = process_demonstration(demo, None, create_roi_estimator("closest_contact"), create_tracker("ground_truth"),
                                 feature_cache_dir=False)
     return RoICase(demo.name, demo.frames[0].color, {"manipulator": demo.mask_a, "manipulandum": demo.mask_b},
-                   {"manipulator": roi.mask_a, "manipulandum": roi.mask_b})
+                   {"manipulator": roi.mask_a, "manipulandum": roi.mask_b},
+                   DepthView(demo.frames[0].depth, demo.intrinsics, roi.up),
+                   {"manipulator": demo.poses_a[0], "manipulandum": demo.poses_b[0]})
+
+
+def _row(pred: np.ndarray, truth: np.ndarray, score: float, seconds: float) -> dict:
+    hit = float(np.logical_and(pred, truth).sum())
+    return {"iou": mask_iou(pred, truth), "score": float(score), "precision": hit / max(1, int(pred.sum())),
+            "recall": hit / max(1, int(truth.sum())), "pred_pixels": int(pred.sum()), "true_pixels": int(truth.sum()),
+            "seconds": seconds}
 
 
 def transfer(matcher, demo: RoICase, novel: RoICase, role: str) -> dict:
     """Transfer ``demo``'s RoI of ``role`` onto ``novel``; IoU against ``novel``'s own RoI."""
     t0 = time.perf_counter()
+    depth = {"demo_depth": demo.depth, "novel_depth": novel.depth} if getattr(matcher, "needs_depth", False) else {}
     result = matcher.match(demo.image, demo.roi_masks[role], novel.image, demo.object_masks[role],
-                           novel.object_masks[role])
-    truth = novel.roi_masks[role]
-    hit = float(np.logical_and(result.mask, truth).sum())
-    return {"iou": mask_iou(result.mask, truth), "score": float(result.score),
-            "precision": hit / max(1, int(result.mask.sum())), "recall": hit / max(1, int(truth.sum())),
-            "pred_pixels": int(result.mask.sum()), "true_pixels": int(novel.roi_masks[role].sum()),
-            "seconds": time.perf_counter() - t0}
+                           novel.object_masks[role], **depth)
+    return _row(result.mask, novel.roi_masks[role], result.score, time.perf_counter() - t0)
+
+
+def true_rotation_transfer(demo: RoICase, novel: RoICase, role: str) -> dict:
+    """Reference: the ``registration`` matcher's 3-D transfer with the true rotation as its only hypothesis."""
+    from semcorr.perception.backproject import object_cloud, pixels_to_mask
+    from semcorr.registry import create_part_matcher
+    from semcorr_plugins.part_matchers.registration import gravity_frame
+
+    t0 = time.perf_counter()
+    matcher = create_part_matcher("registration")
+    demo_cloud = object_cloud(demo.depth.depth, demo.depth.intrinsics, demo.object_masks[role] | demo.roi_masks[role])
+    novel_cloud = object_cloud(novel.depth.depth, novel.depth.intrinsics, novel.object_masks[role])
+    in_roi = demo.roi_masks[role][demo_cloud.pixels[:, 0], demo_cloud.pixels[:, 1]]
+    R_novel_from_demo = novel.T_camera_from_object[role][:3, :3] @ demo.T_camera_from_object[role][:3, :3].T
+    R = gravity_frame(novel.depth.up) @ R_novel_from_demo @ gravity_frame(demo.depth.up).T
+    near, score = matcher.transfer(demo_cloud.points, in_roi, novel_cloud.points, demo.depth.up, novel.depth.up,
+                                   hypotheses=R[None])
+    pred = pixels_to_mask(novel_cloud.pixels[near], novel.image.shape[:2], matcher.dilation) & novel.object_masks[role]
+    return _row(pred, novel.roi_masks[role], score, time.perf_counter() - t0)
 
 
 def novel_pairs(n: int, n_mugs: int = 5) -> list[tuple[int, int]]:
@@ -91,16 +127,14 @@ def run(matchers: dict, train_pair=(0, 1), n_pairs: int = 5, seed: int = 0, asse
             for role in ROLES:
                 rows.append({"matcher": name, "novel": novel.name, "role": role,
                              **transfer(matcher, demo, novel, role)})
-    for novel in novels:  # reference: predict the whole novel object
+    for novel in novels:  # references: the whole novel object; the 3-D transfer at the true rotation
         for role in ROLES:
-            whole, truth = novel.object_masks[role], novel.roi_masks[role]
-            hit = float(np.logical_and(whole, truth).sum())
-            rows.append({"matcher": "whole_object (reference)", "novel": novel.name, "role": role,
-                         "iou": mask_iou(whole, truth), "score": 1.0, "precision": hit / max(1, int(whole.sum())),
-                         "recall": hit / max(1, int(truth.sum())), "pred_pixels": int(whole.sum()),
-                         "true_pixels": int(truth.sum()), "seconds": 0.0})
+            rows.append({"matcher": WHOLE, "novel": novel.name, "role": role,
+                         **_row(novel.object_masks[role], novel.roi_masks[role], 1.0, 0.0)})
+            rows.append({"matcher": TRUE_ROTATION, "novel": novel.name, "role": role,
+                         **true_rotation_transfer(demo, novel, role)})
     summary = {}
-    for name in [*matchers, "whole_object (reference)"]:
+    for name in [*matchers, WHOLE, TRUE_ROTATION]:
         mine = [r for r in rows if r["matcher"] == name]
         summary[name] = {
             "mean_iou": float(np.mean([r["iou"] for r in mine])),
@@ -117,7 +151,7 @@ def main(argv=None) -> dict:
     from semcorr.registry import create_part_matcher
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--matchers", nargs="+", default=["affcorrs", "nearest_neighbor"])
+    parser.add_argument("--matchers", nargs="+", default=["registration", "affcorrs", "nearest_neighbor"])
     parser.add_argument("--matcher-kwargs", default="{}",
                         help='JSON {matcher name: {init kwargs}}, e.g. \'{"affcorrs": {"input_size": 448}}\'')
     parser.add_argument("--pairs", type=int, default=5, help="number of novel test-family pairs")
@@ -136,10 +170,10 @@ def main(argv=None) -> dict:
     result["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(),
                          "omp_threads": os.environ.get("OMP_NUM_THREADS")}
     print(f"demo {result['demo']} → {len(result['novel'])} novel pairs")
-    print(f"{'matcher':<20}{'mean IoU':>10}{'IoU A':>8}{'IoU B':>8}{'prec.':>8}{'recall':>8}{'score':>8}"
+    print(f"{'matcher':<48}{'mean IoU':>10}{'IoU A':>8}{'IoU B':>8}{'prec.':>8}{'recall':>8}{'score':>8}"
           f"{'s/match':>9}")
     for name, s in result["summary"].items():
-        print(f"{name:<20}{s['mean_iou']:>10.3f}{s['iou_manipulator']:>8.3f}{s['iou_manipulandum']:>8.3f}"
+        print(f"{name:<48}{s['mean_iou']:>10.3f}{s['iou_manipulator']:>8.3f}{s['iou_manipulandum']:>8.3f}"
               f"{s['mean_precision']:>8.3f}{s['mean_recall']:>8.3f}{s['mean_score']:>8.3f}"
               f"{s['seconds_per_match']:>9.2f}")
     if args.out:

@@ -18,7 +18,7 @@ from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
 from semcorr.perception.features import FeatureSettings
 from semcorr.perception.pipeline import CloudOptions, cloud_from_scene
-from semcorr.types import ObjectCloud, RegionOfInteraction, Scene
+from semcorr.types import Demonstration, DepthView, ObjectCloud, RegionOfInteraction, Scene
 
 
 @dataclass
@@ -53,23 +53,24 @@ class Prediction:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def transfer_regions(
-    matcher: PartMatcher,
-    demo_image: np.ndarray,
-    demo_roi: RegionOfInteraction,
-    demo_masks: tuple[np.ndarray, np.ndarray],
-    scene: Scene,
-) -> NovelRegions:
-    """Transfer the demo's RoI masks onto ``scene`` with ``matcher`` (both objects' masks must be known).
-    Raises ``ValueError`` when a transferred region misses its object."""
+def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: RegionOfInteraction,
+                     scene: Scene) -> NovelRegions:
+    """Transfer the demo's RoI masks (first frame) onto ``scene`` with ``matcher``; both objects' masks must be
+    known. A matcher with ``needs_depth`` also gets both images' depth (:class:`~semcorr.types.DepthView`,
+    with the demo's table normal ``demo_roi.up`` as its up direction). Raises ``ValueError`` when a
+    transferred region misses its object."""
     if scene.mask_a is None or scene.mask_b is None:
         raise ValueError(f"scene {scene.name!r}: object masks are needed to transfer the regions of interaction")
+    depth_kwargs = {}
+    if getattr(matcher, "needs_depth", False):
+        depth_kwargs = {"demo_depth": DepthView(demo.frames[0].depth, demo.intrinsics, demo_roi.up),
+                        "novel_depth": DepthView(scene.frame.depth, scene.intrinsics)}
     out = []
     for role, roi_mask, demo_obj, novel_obj in (
-        ("manipulator", demo_roi.mask_a, demo_masks[0], scene.mask_a),
-        ("manipulandum", demo_roi.mask_b, demo_masks[1], scene.mask_b),
+        ("manipulator", demo_roi.mask_a, demo.mask_a, scene.mask_a),
+        ("manipulandum", demo_roi.mask_b, demo.mask_b, scene.mask_b),
     ):
-        match = matcher.match(demo_image, roi_mask, scene.frame.color, demo_obj, novel_obj)
+        match = matcher.match(demo.frames[0].color, roi_mask, scene.frame.color, demo_obj, novel_obj, **depth_kwargs)
         mask = np.asarray(match.mask, bool) & np.asarray(novel_obj, bool)
         if not mask.any():
             raise ValueError(

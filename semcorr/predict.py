@@ -127,7 +127,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
         if novel_roi == "whole":
             regions = whole_object_regions(scene)
         else:
-            regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
+            regions = transfer_regions(matcher, demo, roi, scene)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,

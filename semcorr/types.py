@@ -120,6 +120,19 @@ class RegionOfInteraction:
     up: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class DepthView:
+    """The depth behind a part matcher's image, for matchers that work in 3-D (``PartMatcher.needs_depth``).
+
+    ``depth``: (H, W) metres, aligned with the image (0 or non-finite = no reading); ``intrinsics``: the
+    image's pinhole intrinsics (pixels); ``up``: (3,) world-up direction in this camera's frame (e.g. the table
+    normal), or None for the matcher to estimate it."""
+
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    up: np.ndarray | None = None
+
+
 @dataclass
 class PartMatch:
     """A 2-D region transferred onto a novel image: (H, W) bool ``mask`` and a ``score`` in [0, 1]."""

@@ -90,6 +90,8 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 1}
     record = json.loads(run_file.read_text())
     assert record["config"]["novel_roi"] == "matcher" and len(record["per_pair"]) == 2
+    assert "`semcorr` `nearest_neighbor` matcher regions" in (out / "results.md").read_text()
+    assert json.loads((out / "results.json").read_text())["part_matcher"] == "nearest_neighbor"
     baseline = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
     assert baseline["config"]["whole_objects"] and baseline["config"]["novel_roi"] == "whole"
     assert baseline["config"]["reestimate"] == 0 and baseline["config"]["matcher"] is None
@@ -123,6 +125,11 @@ def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
     for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err
+    assert main(["bench", "mug-pour", "--profile", "smoke", "--part-matcher", "registraton", "--out",
+                 str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown part matcher 'registraton'" in err and "Did you mean: registration" in err
+    assert not (tmp_path / "results.json").exists()
 
 
 @pytest.mark.slow

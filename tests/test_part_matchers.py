@@ -162,14 +162,20 @@ MANIPULANDUM_IOU_FLOOR = 0.38
 MANIPULATOR_IOU_FLOOR = 0.33
 
 
-@pytest.mark.slow
-def test_affcorrs_iou_on_simulated_novel_pairs(tmp_path):
+def _iou_benchmark():
+    """``benchmarks/part_matcher_iou.py`` as a module (its simulated cases need PyBullet)."""
     pytest.importorskip("pybullet")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     try:
-        import part_matcher_iou as bench
+        import part_matcher_iou
     finally:
         sys.path.pop(0)
+    return part_matcher_iou
+
+
+@pytest.mark.slow
+def test_affcorrs_iou_on_simulated_novel_pairs(tmp_path):
+    bench = _iou_benchmark()
     demo = bench.make_case("train", 0, 1, 0, str(tmp_path))
     matcher = create_part_matcher("affcorrs")
     novel = bench.make_case("test", 0, 1, 1, str(tmp_path))
@@ -183,3 +189,125 @@ def test_affcorrs_iou_on_simulated_novel_pairs(tmp_path):
     assert row2["iou"] >= MANIPULATOR_IOU_FLOOR, f"manipulator IoU {row2['iou']:.3f} < {MANIPULATOR_IOU_FLOOR}"
     # the part stays a part: about area_prior × the demo part's share of the object, not the whole object
     assert row2["pred_pixels"] < 0.5 * int(novel2.object_masks["manipulator"].sum()), row2
+
+
+# ------------------------------------------------------------------------------ 3-D registration matcher
+def _depth_case():
+    case = synthetic_pair()
+    return case, {"demo_depth": case["demo_depth"], "novel_depth": case["novel_depth"]}
+
+
+def test_registration_follows_the_geometry_not_the_colour():
+    """The novel box seen from behind (turned 180° about up): its red corner is flat, and the top-right corner
+    is set 5 cm back, as the demo's proud corner looks from behind → that corner is the part."""
+    from semcorr.types import DepthView
+
+    case, depth = _depth_case()
+    obj = case["novel_object_mask"]
+    rows, cols = np.nonzero(obj)
+    proud = np.zeros_like(obj)
+    proud[rows.min():rows.min() + 24, cols.max() + 1 - 24:cols.max() + 1] = True
+    novel_depth = np.where(obj, 0.6, 1.0).astype(np.float32)
+    novel_depth[proud] = 0.65
+    view = DepthView(novel_depth, case["novel_depth"].intrinsics, case["novel_depth"].up)
+    m = create_part_matcher("registration")
+    result = m.match(case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"], obj,
+                     demo_depth=case["demo_depth"], novel_depth=view)
+    assert result.mask.any() and 0.0 < result.score <= 1.0
+    assert (result.mask & proud).sum() / result.mask.sum() >= 0.8
+    assert (result.mask & case["novel_roi_mask"]).sum() / result.mask.sum() <= 0.2
+    # the same call with the flat red corner back on the geometry's side: the colour's corner again
+    again = m.match(case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"], obj,
+                    **depth)
+    assert (again.mask & case["novel_roi_mask"]).sum() / again.mask.sum() >= 0.8
+
+
+def test_registration_rotations_any_also_finds_the_part():
+    case, depth = _depth_case()
+    m = create_part_matcher("registration", rotations="any", n_yaw=4)
+    result = m.match(*(case[k] for k in ("demo_image", "demo_roi_mask", "novel_image", "demo_object_mask",
+                                         "novel_object_mask")), **depth)
+    truth = case["novel_roi_mask"]
+    assert (result.mask & truth).sum() / result.mask.sum() >= 0.7 and (result.mask & truth).sum() / truth.sum() >= 0.7
+
+
+def test_registration_bad_inputs_and_settings():
+    from semcorr.types import DepthView
+
+    case, depth = _depth_case()
+    m = create_part_matcher("registration")
+    args = (case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"],
+            case["novel_object_mask"])
+    with pytest.raises(ValueError, match="demo_depth is required"):
+        m.match(*args)
+    with pytest.raises(ValueError, match="novel_object_mask is required"):
+        m.match(*args[:4], None, **depth)
+    short = DepthView(case["novel_depth"].depth[:-1], case["novel_depth"].intrinsics, case["novel_depth"].up)
+    with pytest.raises(ValueError, match=r"novel_depth.depth has shape \(87, 120\)"):
+        m.match(*args, demo_depth=depth["demo_depth"], novel_depth=short)
+    millimetres = DepthView(case["demo_depth"].depth * 1000, case["demo_depth"].intrinsics, case["demo_depth"].up)
+    with pytest.raises(ValueError, match="only 0 points with valid depth.*metres"):
+        m.match(*args, demo_depth=millimetres, novel_depth=depth["novel_depth"])
+    no_up = DepthView(case["demo_depth"].depth, case["demo_depth"].intrinsics, np.zeros(3))
+    with pytest.raises(ValueError, match="demo_depth.up must be a finite non-zero"):
+        m.match(*args, demo_depth=no_up, novel_depth=depth["novel_depth"])
+    for kwargs, what in (({"rotations": "sideways"}, "rotations"), ({"radius": -1.0}, "radius"),
+                         ({"n_yaw": 0}, "n_yaw"), ({"max_points": 8}, "max_points")):
+        with pytest.raises(ValueError, match=what):
+            create_part_matcher("registration", **kwargs)
+
+
+def test_transfer_regions_gives_depth_only_to_matchers_that_need_it():
+    """A 2-D matcher keeps its five-argument signature; a needs_depth matcher gets both images' DepthView, the
+    demo's with the demonstration's table normal as up."""
+    from semcorr.inference import transfer_regions
+    from semcorr.types import Demonstration, ObjectCloud, RegionOfInteraction, RGBDFrame, Scene
+
+    case, depth = _depth_case()
+    up = np.array([0.0, -1.0, 0.0])
+    empty = ObjectCloud(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros((0, 0), np.float32))
+    demo = Demonstration([RGBDFrame(case["demo_image"], depth["demo_depth"].depth)], depth["demo_depth"].intrinsics,
+                         case["demo_object_mask"], case["demo_object_mask"])
+    roi = RegionOfInteraction(empty, empty, np.eye(4), case["demo_roi_mask"], case["demo_roi_mask"], 0,
+                              np.zeros((2, 3)), 0.01, up=up)
+    scene = Scene(RGBDFrame(case["novel_image"], depth["novel_depth"].depth), depth["novel_depth"].intrinsics,
+                  case["novel_object_mask"], case["novel_object_mask"])
+    seen = []
+
+    class Flat(PartMatcher):
+        def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None):
+            seen.append("flat")
+            return PartMatch(np.asarray(novel_object_mask, bool), 0.5)
+
+    class Deep(Flat):
+        needs_depth = True
+
+        def match(self, *args, demo_depth=None, novel_depth=None):
+            seen.append((demo_depth, novel_depth))
+            return PartMatch(np.asarray(args[4], bool), 0.5)
+
+    regions = transfer_regions(Flat(), demo, roi, scene)
+    assert seen == ["flat", "flat"] and regions.mask_a.sum() == case["novel_object_mask"].sum()
+    transfer_regions(Deep(), demo, roi, scene)
+    demo_view, novel_view = seen[-1]
+    assert np.array_equal(demo_view.up, up) and novel_view.up is None
+    assert demo_view.depth is demo.frames[0].depth and novel_view.intrinsics == scene.intrinsics
+
+
+#: measured with the defaults (benchmarks/part_matcher_iou.py, 2-core CPU): novel pair test 0→1 seed 1,
+#: manipulator IoU 0.45, manipulandum 0.52 (the true-rotation reference: 0.41, 0.51). Mean over 10 pairs 0.31.
+REGISTRATION_IOU_FLOORS = {"manipulator": 0.38, "manipulandum": 0.42}
+
+
+@pytest.mark.slow
+def test_registration_iou_on_a_simulated_novel_pair(tmp_path):
+    bench = _iou_benchmark()
+    demo = bench.make_case("train", 0, 1, 0, str(tmp_path))
+    novel = bench.make_case("test", 0, 1, 1, str(tmp_path))
+    matcher = create_part_matcher("registration")
+    for role, floor in REGISTRATION_IOU_FLOORS.items():
+        row = bench.transfer(matcher, demo, novel, role)
+        assert row["iou"] >= floor, f"{role} IoU {row['iou']:.3f} < {floor}"
+        assert 0.0 < row["score"] <= 1.0 and row["pred_pixels"] < 0.6 * int(novel.object_masks[role].sum()), row
+    reference = bench.true_rotation_transfer(demo, novel, "manipulandum")
+    assert reference["iou"] >= 0.4, reference

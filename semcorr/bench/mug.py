@@ -287,7 +287,7 @@ class Workspace:
             return whole_object_regions(self.scene(j))
         demo = self.demo(demo_index)
         return self._get(("regions", demo_index, j), lambda: transfer_regions(
-            self.matcher(), demo.frames[0].color, self.roi(demo_index), (demo.mask_a, demo.mask_b), self.scene(j)))
+            self.matcher(), demo, self.roi(demo_index), self.scene(j)))
 
     def full_clouds(self, j: int):
         from semcorr.perception.pipeline import cloud_from_scene
@@ -478,8 +478,9 @@ def _inputs_text(cfg: BenchConfig) -> str:
     def one(m: str) -> str:
         if METHODS[m].whole_objects:
             return f"`{m}` whole objects"
-        rounds = cfg.rounds(m)
-        return f"`{m}` {cfg.region_source(m)} regions{f' + {rounds} re-estimation rounds' if rounds else ''}"
+        rounds, source = cfg.rounds(m), cfg.region_source(m)
+        source = f"`{cfg.profile.part_matcher}` matcher" if source == "matcher" else source
+        return f"`{m}` {source} regions{f' + {rounds} re-estimation rounds' if rounds else ''}"
 
     return "; ".join(one(m) for m in cfg.methods)
 
@@ -622,7 +623,8 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
-        "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi, "steps": cfg.profile.steps,
+        "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
+        "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
@@ -658,6 +660,9 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                         help="regions on the test pairs: transferred by the part matcher, the oracle's, or the "
                              "whole objects (narrowed by --reestimate N)")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the profile's)")
+    parser.add_argument("--part-matcher", default=None, metavar="NAME",
+                        help="part matcher of --novel-roi matcher (default: the profile's, affcorrs for cpu; "
+                             "`semcorr plugins list --kind part_matchers`)")
     parser.add_argument("--view-augment", type=float, default=None, metavar="P",
                         help="probability of the training-time view augmentation per object (default: the "
                              f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
@@ -693,6 +698,13 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if ns.steps < 1:
             raise ValueError(f"--steps must be >= 1, got {ns.steps}")
         profile.steps = ns.steps
+    if ns.part_matcher is not None and ns.part_matcher != profile.part_matcher:
+        from semcorr.registry import PART_MATCHERS, PluginError
+
+        try:
+            profile.part_matcher, profile.part_matcher_kwargs = PART_MATCHERS.canonical(ns.part_matcher), {}
+        except PluginError as exc:
+            raise ValueError(f"--part-matcher: {exc}") from None
     if ns.view_augment is not None:
         if not 0.0 <= ns.view_augment <= 1.0:
             raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")

@@ -236,7 +236,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         regions = whole_object_regions(scene)
     else:
         matcher = create_part_matcher(cfg.part_matcher)
-        regions = transfer_regions(matcher, demo.frames[0].color, roi, (demo.mask_a, demo.mask_b), scene)
+        regions = transfer_regions(matcher, demo, roi, scene)
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
     rounds = reestimate_rounds(cfg.model_features, cfg.reestimate, cfg.objects)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,

@@ -18,9 +18,19 @@ class PartMatcher(Contract, ABC):
     images are (H, W, 3) uint8 RGB (the two may differ in size), masks (H, W) bool on their image.
     Returns a :class:`~semcorr.types.PartMatch` whose ``mask`` has the novel image's size and marks the
     region corresponding to ``demo_roi_mask``; ``score`` in [0, 1], higher = more confident.
+
+    Matchers that work in 3-D set ``needs_depth = True`` and take two more keyword arguments,
+    ``demo_depth`` and ``novel_depth`` (:class:`~semcorr.types.DepthView`: depth in metres, intrinsics and
+    optionally the up direction of each image); callers pass them only to such matchers, so a 2-D matcher keeps
+    the five-argument signature. ``needs_object_masks = True``: the matcher refuses (``ValueError``) a call
+    without both object masks instead of working on the whole image.
     """
 
     kind: ClassVar[str] = "part matcher"
+    #: match() takes ``demo_depth`` / ``novel_depth`` and raises ValueError without them
+    needs_depth: ClassVar[bool] = False
+    #: match() raises ValueError unless both object masks are given
+    needs_object_masks: ClassVar[bool] = False
 
     @abstractmethod
     def match(
