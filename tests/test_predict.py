@@ -67,6 +67,23 @@ def test_predict_writes_json_png_and_ply(trained, capsys):
 
 
 @pytest.mark.slow
+def test_predict_with_the_3d_registration_matcher(trained):
+    """A needs_depth matcher gets the demo's and the scene's depth: its regions lie on the objects, and the
+    manipulator's is a part of it, not the whole mug."""
+    from semcorr.perception.io import load_scene
+
+    out = trained / "out_registration"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "scene"), "--out", str(out), "--part-matcher", "registration",
+               "--reestimate", "0"])
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    assert record["regions"]["source"] == "registration" and 0.0 < record["regions"]["score_manipulator"] <= 1.0
+    scene = load_scene(trained / "scene")
+    assert 0 < record["roi_points"]["manipulator"] < 0.6 * int(scene.mask_a.sum())
+
+
+@pytest.mark.slow
 def test_predict_from_the_whole_objects_narrows_them_by_reestimation(trained):
     """--novel-roi whole needs no part matcher: the first regions are the object masks, and each
     re-estimation round replaces them by the predicted contact regions (smaller, inside the objects)."""
