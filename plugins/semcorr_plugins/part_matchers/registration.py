@@ -20,7 +20,7 @@ rest of its rim. This matcher uses the depth instead:
    other cloud), in [0, 1]. No novel point near the region → ``PartMatch(empty mask, 0.0)``.
 
 Needs depth for both images (``needs_depth``) and both object masks (``needs_object_masks``). No backbone, no
-learned weights. About 1 s per match on the benchmark's mugs (2-core CPU, ``rotations="upright"``).
+learned weights. About 0.5 s per match on the benchmark's mugs (2-core CPU, ``rotations="upright"``; "any": 5.7 s).
 """
 
 from __future__ import annotations
