@@ -7,7 +7,8 @@ DEFAULT_ROI_ESTIMATOR = "closest_contact"
 DEFAULT_TRACKER = "ground_truth"
 #: rounds of re-estimating a novel scene's regions of interaction at the predicted pose
 #: (semcorr.inference.reestimate_regions), by the model's input: on simulated Mug-Pour it raised the
-#: geometry-only model's success and lowered the feature model's (see the README)
+#: geometry-only model's success and lowered the feature model's (see the README). Both were measured with the
+#: default `affcorrs` regions; after the 3-D `registration` matcher, 0 rounds did better (README)
 DEFAULT_REESTIMATE_GEOMETRY = 4
 DEFAULT_REESTIMATE_FEATURES = 0
 #: probability of the training-time view (back-face culling) augmentation per object and sample
