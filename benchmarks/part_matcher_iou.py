@@ -84,29 +84,23 @@ def _row(pred: np.ndarray, truth: np.ndarray, score: float, seconds: float) -> d
 def transfer(matcher, demo: RoICase, novel: RoICase, role: str) -> dict:
     """Transfer ``demo``'s RoI of ``role`` onto ``novel``; IoU against ``novel``'s own RoI."""
     t0 = time.perf_counter()
-    depth = {"demo_depth": demo.depth, "novel_depth": novel.depth} if getattr(matcher, "needs_depth", False) else {}
+    depth = {"demo_depth": demo.depth, "novel_depth": novel.depth} if matcher.needs_depth else {}
     result = matcher.match(demo.image, demo.roi_masks[role], novel.image, demo.object_masks[role],
                            novel.object_masks[role], **depth)
     return _row(result.mask, novel.roi_masks[role], result.score, time.perf_counter() - t0)
 
 
-def true_rotation_transfer(demo: RoICase, novel: RoICase, role: str) -> dict:
-    """Reference: the ``registration`` matcher's 3-D transfer with the true rotation as its only hypothesis."""
-    from semcorr.perception.backproject import object_cloud, pixels_to_mask
-    from semcorr.registry import create_part_matcher
+def true_rotation_transfer(matcher, demo: RoICase, novel: RoICase, role: str) -> dict:
+    """Reference: the ``registration`` ``matcher`` with the true rotation as its only start hypothesis."""
     from semcorr_plugins.part_matchers.registration import gravity_frame
 
     t0 = time.perf_counter()
-    matcher = create_part_matcher("registration")
-    demo_cloud = object_cloud(demo.depth.depth, demo.depth.intrinsics, demo.object_masks[role] | demo.roi_masks[role])
-    novel_cloud = object_cloud(novel.depth.depth, novel.depth.intrinsics, novel.object_masks[role])
-    in_roi = demo.roi_masks[role][demo_cloud.pixels[:, 0], demo_cloud.pixels[:, 1]]
     R_novel_from_demo = novel.T_camera_from_object[role][:3, :3] @ demo.T_camera_from_object[role][:3, :3].T
     R = gravity_frame(novel.depth.up) @ R_novel_from_demo @ gravity_frame(demo.depth.up).T
-    near, score = matcher.transfer(demo_cloud.points, in_roi, novel_cloud.points, demo.depth.up, novel.depth.up,
-                                   hypotheses=R[None])
-    pred = pixels_to_mask(novel_cloud.pixels[near], novel.image.shape[:2], matcher.dilation) & novel.object_masks[role]
-    return _row(pred, novel.roi_masks[role], score, time.perf_counter() - t0)
+    result = matcher.match(demo.image, demo.roi_masks[role], novel.image, demo.object_masks[role],
+                           novel.object_masks[role], demo_depth=demo.depth, novel_depth=novel.depth,
+                           hypotheses=R[None])
+    return _row(result.mask, novel.roi_masks[role], result.score, time.perf_counter() - t0)
 
 
 def novel_pairs(n: int, n_mugs: int = 5) -> list[tuple[int, int]]:
@@ -121,7 +115,10 @@ def run(matchers: dict, train_pair=(0, 1), n_pairs: int = 5, seed: int = 0, asse
         folder = asset_dir or tmp
         demo = make_case("train", train_pair[0], train_pair[1], seed, folder)
         novels = [make_case("test", a, b, seed + 1 + k, folder) for k, (a, b) in enumerate(novel_pairs(n_pairs))]
+    from semcorr.registry import create_part_matcher
+
     rows = []
+    reference = create_part_matcher("registration")
     for name, matcher in matchers.items():
         for novel in novels:
             for role in ROLES:
@@ -132,7 +129,7 @@ def run(matchers: dict, train_pair=(0, 1), n_pairs: int = 5, seed: int = 0, asse
             rows.append({"matcher": WHOLE, "novel": novel.name, "role": role,
                          **_row(novel.object_masks[role], novel.roi_masks[role], 1.0, 0.0)})
             rows.append({"matcher": TRUE_ROTATION, "novel": novel.name, "role": role,
-                         **true_rotation_transfer(demo, novel, role)})
+                         **true_rotation_transfer(reference, demo, novel, role)})
     summary = {}
     for name in [*matchers, WHOLE, TRUE_ROTATION]:
         mine = [r for r in rows if r["matcher"] == name]

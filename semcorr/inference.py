@@ -62,7 +62,7 @@ def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: Region
     if scene.mask_a is None or scene.mask_b is None:
         raise ValueError(f"scene {scene.name!r}: object masks are needed to transfer the regions of interaction")
     depth_kwargs = {}
-    if getattr(matcher, "needs_depth", False):
+    if matcher.needs_depth:
         depth_kwargs = {"demo_depth": DepthView(demo.frames[0].depth, demo.intrinsics, demo_roi.up),
                         "novel_depth": DepthView(scene.frame.depth, scene.intrinsics)}
     out = []

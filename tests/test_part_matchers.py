@@ -15,7 +15,7 @@ import pytest
 from semcorr.contracts import PartMatcher
 from semcorr.registry import create_part_matcher, list_part_matchers
 from semcorr.testing import check_plugin
-from semcorr.testing.part_matchers import check_part_matcher, synthetic_pair
+from semcorr.testing.part_matchers import DEPTH_KEYS, IMAGE_KEYS, check_part_matcher, synthetic_pair
 from semcorr.types import PartMatch
 
 NAMES = ("affcorrs", "nearest_neighbor")
@@ -194,7 +194,7 @@ def test_affcorrs_iou_on_simulated_novel_pairs(tmp_path):
 # ------------------------------------------------------------------------------ 3-D registration matcher
 def _depth_case():
     case = synthetic_pair()
-    return case, {"demo_depth": case["demo_depth"], "novel_depth": case["novel_depth"]}
+    return case, {k: case[k] for k in DEPTH_KEYS}
 
 
 def test_registration_follows_the_geometry_not_the_colour():
@@ -225,8 +225,7 @@ def test_registration_follows_the_geometry_not_the_colour():
 def test_registration_rotations_any_also_finds_the_part():
     case, depth = _depth_case()
     m = create_part_matcher("registration", rotations="any", n_yaw=4)
-    result = m.match(*(case[k] for k in ("demo_image", "demo_roi_mask", "novel_image", "demo_object_mask",
-                                         "novel_object_mask")), **depth)
+    result = m.match(*(case[k] for k in IMAGE_KEYS), **depth)
     truth = case["novel_roi_mask"]
     assert (result.mask & truth).sum() / result.mask.sum() >= 0.7 and (result.mask & truth).sum() / truth.sum() >= 0.7
 
@@ -236,8 +235,7 @@ def test_registration_bad_inputs_and_settings():
 
     case, depth = _depth_case()
     m = create_part_matcher("registration")
-    args = (case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"],
-            case["novel_object_mask"])
+    args = tuple(case[k] for k in IMAGE_KEYS)
     with pytest.raises(ValueError, match="demo_depth is required"):
         m.match(*args)
     with pytest.raises(ValueError, match="novel_object_mask is required"):
@@ -309,5 +307,5 @@ def test_registration_iou_on_a_simulated_novel_pair(tmp_path):
         row = bench.transfer(matcher, demo, novel, role)
         assert row["iou"] >= floor, f"{role} IoU {row['iou']:.3f} < {floor}"
         assert 0.0 < row["score"] <= 1.0 and row["pred_pixels"] < 0.6 * int(novel.object_masks[role].sum()), row
-    reference = bench.true_rotation_transfer(demo, novel, "manipulandum")
+    reference = bench.true_rotation_transfer(matcher, demo, novel, "manipulandum")
     assert reference["iou"] >= 0.4, reference

@@ -51,7 +51,9 @@ def synthetic_pair(seed: int = 0) -> dict[str, np.ndarray]:
             "demo_depth": _depth_view(d_obj, d_roi), "novel_depth": _depth_view(n_obj, n_roi)}
 
 
+#: the five positional arguments of ``match``, and the two depth keyword arguments of a ``needs_depth`` matcher
 IMAGE_KEYS = ("demo_image", "demo_roi_mask", "novel_image", "demo_object_mask", "novel_object_mask")
+DEPTH_KEYS = ("demo_depth", "novel_depth")
 
 
 def _check_result(result, shape, name: str, what: str) -> None:
@@ -71,7 +73,7 @@ def check_part_matcher(matcher: PartMatcher) -> None:
     name = type(matcher).__name__
     assert isinstance(matcher, PartMatcher), f"{name} is not a semcorr PartMatcher"
     case = synthetic_pair()
-    depth = {k: case[k] for k in ("demo_depth", "novel_depth")} if matcher.needs_depth else {}
+    depth = {k: case[k] for k in DEPTH_KEYS} if matcher.needs_depth else {}
     inputs = {k: case[k].copy() for k in IMAGE_KEYS}
     shape = case["novel_image"].shape[:2]
 

@@ -25,9 +25,10 @@ Measured (``benchmarks/part_matcher_iou.py --pairs 10``, one training-family dem
 pour pairs, object masks given, 2-core CPU, 0.4 s per match): mean IoU 0.146 (manipulator 0.153,
 manipulandum 0.140); plain AffCorrs (``context_weight=0, area_prior=0``) 0.133; ``nearest_neighbor``
 0.073; predicting the whole object 0.143 — far from a useful transfer. The 3-D ``registration`` matcher
-scores 0.310 on the same pairs, and its transfer at the simulator's true rotation 0.368: the bound for any
-transfer of the demo's single view (the benchmark's ``registration at the true rotation`` reference). Where the demo view shows the RoI's
-side (the manipulator's handle on the same image side as in the demo) the manipulator IoU is 0.39–0.51;
+scores 0.310 on the same pairs, and its transfer at the simulator's true rotation 0.368 (the benchmark's
+``registration at the true rotation`` reference, the bound of a transfer of the demo's single view). Where
+the demo view shows the RoI's side (the manipulator's handle on the same image side as in the demo) the
+manipulator IoU is 0.39–0.51;
 elsewhere the RoI lies on a side of the mug whose surface the demo never shows (e.g. the back rim's inner
 wall instead of the lip's outer wall). The transferred regions are therefore only the starting guess of
 :func:`semcorr.inference.reestimate_regions`, which re-estimates them at the predicted pose.

@@ -48,14 +48,12 @@ def gravity_frame(up: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z])
 
 
-def normalise(points: np.ndarray, R_gravity_from_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Camera-frame ``points`` (N, 3) metres → gravity-aligned, bottom-centred, height-normalised (N, 3), with
-    the centre (3,) (gravity frame, metres) and the height (metres) used."""
+def normalise(points: np.ndarray, R_gravity_from_camera: np.ndarray) -> np.ndarray:
+    """Camera-frame ``points`` (N, 3) metres → gravity-aligned, bottom-centred, height-normalised (N, 3)."""
     q = np.asarray(points, np.float64) @ R_gravity_from_camera.T
     z0, z1 = np.percentile(q[:, 2], [1.0, 99.0])
-    height = max(float(z1 - z0), 1e-4)
     centre = np.array([*np.median(q[:, :2], axis=0), z0])
-    return (q - centre) / height, centre, height
+    return (q - centre) / max(float(z1 - z0), 1e-4)
 
 
 def _yaw(angle: float) -> np.ndarray:
@@ -183,7 +181,12 @@ class RegistrationMatcher(PartMatcher):
         return best_T, best_cost
 
     def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None,
-              demo_depth: DepthView | None = None, novel_depth: DepthView | None = None) -> PartMatch:
+              demo_depth: DepthView | None = None, novel_depth: DepthView | None = None, *,
+              hypotheses: np.ndarray | None = None) -> PartMatch:
+        """The contract's match; ``hypotheses``: (K, 3, 3) start rotations between the two gravity-aligned
+        frames instead of the matcher's own (e.g. the true one, for a bound)."""
+        from scipy.spatial import cKDTree
+
         demo_image = check_image(demo_image, "RegistrationMatcher.match: demo_image")
         novel_image = check_image(novel_image, "RegistrationMatcher.match: novel_image")
         roi = check_mask(demo_roi_mask, demo_image, "RegistrationMatcher.match: demo_roi_mask", "demo_image",
@@ -200,30 +203,15 @@ class RegistrationMatcher(PartMatcher):
         if not in_roi.any():
             raise ValueError("RegistrationMatcher.match: no pixel of demo_roi_mask has valid depth on the demo "
                              "object; mark the region on the object's visible surface")
-        up_demo = self._up(demo_view, demo_image, demo_obj, "demo_depth")
-        up_novel = self._up(novel_view, novel_image, novel_obj, "novel_depth")
-        near_region, score = self.transfer(demo_cloud.points, in_roi, novel_cloud.points, up_demo, up_novel)
+        src = normalise(demo_cloud.points, gravity_frame(self._up(demo_view, demo_image, demo_obj, "demo_depth")))
+        dst = normalise(novel_cloud.points, gravity_frame(self._up(novel_view, novel_image, novel_obj,
+                                                                    "novel_depth")))
+        T, _ = self.align(self._subsample(src), self._subsample(dst), hypotheses)
+        moved = src @ T[:3, :3].T + T[:3, 3]
+        near_region = cKDTree(moved[in_roi]).query(dst)[0] < self.radius
         mask = pixels_to_mask(novel_cloud.pixels[near_region], novel_image.shape[:2], self.dilation) & novel_obj
         if not mask.any():
             return PartMatch(np.zeros(novel_image.shape[:2], bool), 0.0)
-        return PartMatch(mask, score)
-
-    def transfer(self, demo_points: np.ndarray, in_region: np.ndarray, novel_points: np.ndarray,
-                 up_demo: np.ndarray, up_novel: np.ndarray, hypotheses: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, float]:
-        """The 3-D core of :meth:`match`: demo object points (N, 3) with (N,) bool ``in_region`` and novel object
-        points (M, 3), each in its camera's frame (metres) with that camera's (3,) up direction → (M,) bool
-        novel points of the transferred region, and the alignment's score in [0, 1]. ``hypotheses``: (K, 3, 3)
-        start rotations between the two gravity-aligned frames (default: the matcher's)."""
-        from scipy.spatial import cKDTree
-
-        src, _, _ = normalise(demo_points, gravity_frame(up_demo))
-        dst, _, _ = normalise(novel_points, gravity_frame(up_novel))
-        T, _ = self.align(self._subsample(src), self._subsample(dst), hypotheses)
-        moved = src @ T[:3, :3].T + T[:3, 3]
-        near_region = cKDTree(moved[in_region]).query(dst)[0] < self.radius
-        if not near_region.any():
-            return near_region, 0.0
         explained = 0.5 * (float(np.mean(cKDTree(dst).query(moved)[0] < self.truncation))
                            + float(np.mean(cKDTree(moved).query(dst)[0] < self.truncation)))
-        return near_region, float(np.clip(explained, 0.0, 1.0))
+        return PartMatch(mask, float(np.clip(explained, 0.0, 1.0)))
