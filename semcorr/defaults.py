@@ -11,6 +11,9 @@ DEFAULT_TRACKER = "ground_truth"
 #: default `affcorrs` regions; after the 3-D `registration` matcher, 0 rounds did better (README)
 DEFAULT_REESTIMATE_GEOMETRY = 4
 DEFAULT_REESTIMATE_FEATURES = 0
+#: test-time yaw augmentation (CrossPoseModule.predict_transform ``yaws``): each prediction is also made with both
+#: clouds turned about the up axis in this many steps of 360°/N, and the estimates are merged (1 = off)
+DEFAULT_TEST_YAWS = 1
 #: probability of the training-time view (back-face culling) augmentation per object and sample
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
 #: on simulated Mug-Pour it doubled the success of oracle regions (see the README)
@@ -45,3 +48,10 @@ def reestimate_rounds(model_features: bool, requested: int | None = None, object
     if objects == "whole":
         return 0
     return DEFAULT_REESTIMATE_FEATURES if model_features else DEFAULT_REESTIMATE_GEOMETRY
+
+
+def check_yaws(yaws: int, what: str) -> int:
+    """``yaws`` when it is an integer ≥ 1, else ``ValueError`` naming ``what`` (the flag or field)."""
+    if isinstance(yaws, bool) or int(yaws) != yaws or yaws < 1:
+        raise ValueError(f"{what} must be an integer >= 1 (1 = no test-time yaw augmentation), got {yaws!r}")
+    return int(yaws)

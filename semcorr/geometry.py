@@ -157,3 +157,25 @@ def rotation_to_z(up: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     x[..., 0] = 1.0
     axis = torch.where(sin > eps, axis / sin.clamp_min(eps), x)
     return roma.rotvec_to_rotmat(axis * angle)
+
+
+def yaw_transforms(k: int, dtype=torch.float32, device=None) -> torch.Tensor:
+    """(k, 4, 4) rotations about +z through the origin by ``360° · i / k``, i = 0..k-1 (the first is the
+    identity). ``k`` ≥ 1."""
+    if k < 1:
+        raise ValueError(f"yaw_transforms: k must be >= 1, got {k}")
+    angle = torch.arange(k, dtype=torch.float64) * (2 * math.pi / k)
+    c, s = torch.cos(angle), torch.sin(angle)
+    T = torch.zeros(k, 4, 4, dtype=torch.float64)
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, 2, 2] = T[:, 3, 3] = 1.0
+    return T.to(dtype=dtype, device=device)
+
+
+def consensus_transform(points: torch.Tensor, T: torch.Tensor, eps: float = EPS) -> torch.Tensor:
+    """The rigid transform (B, 4, 4) that best agrees with ``K`` estimates ``T`` (K, B, 4, 4) of one motion of
+    ``points`` (B, N, 3): Procrustes from the points to the mean of their ``K`` moved copies. It minimises
+    ``Σ_k Σ_i |T p_i - T_k p_i|²``, so it averages where the estimates put the object rather than their
+    matrices; ``K = 1`` returns that estimate (up to rounding)."""
+    moved = transform_points(T, points.unsqueeze(0).expand(T.shape[0], *points.shape)).mean(dim=0)
+    return weighted_procrustes(points, moved, eps=eps)

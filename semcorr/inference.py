@@ -92,6 +92,7 @@ def predict_scene(
     feature_cache_dir: Any = None,
     cloud_options: CloudOptions | None = None,
     up: np.ndarray | None = None,
+    yaws: int = 1,
 ) -> Prediction:
     """Predict ``T_goal_from_observed`` for ``scene`` with a trained ``CrossPoseModule``.
 
@@ -99,6 +100,7 @@ def predict_scene(
     demonstrations (each object cropped around its own mask), so they live in the space the model was
     trained on. ``up``: (3,)
     world-up direction in the camera frame (default: the scene's table normal, as for the demonstrations).
+    ``yaws``: test-time yaw augmentation of the model (``CrossPoseModule.predict_transform``; 1 = off).
     """
     expected = int(getattr(module, "feature_dim", 0))
     got = 0 if backbone is None else int(backbone.feature_dim)
@@ -119,10 +121,10 @@ def predict_scene(
             up = table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
         except ValueError as exc:
             raise ValueError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
-    T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features, up=up)
+    T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features, up=up, yaws=yaws)
     return Prediction(np.asarray(T, np.float64), roi_a, roi_b, regions,
                       {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b),
-                       "up": [float(x) for x in np.asarray(up).ravel()]})
+                       "up": [float(x) for x in np.asarray(up).ravel()], "yaws": int(yaws)})
 
 
 def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np.ndarray,
@@ -186,6 +188,7 @@ def reestimate_regions(
     feature_cache_dir: Any = None,
     up: np.ndarray | None = None,
     clouds: tuple[ObjectCloud, ObjectCloud] | None = None,
+    yaws: int = 1,
 ) -> tuple[Prediction, list[dict[str, Any]]]:
     """Predict, then re-estimate the regions of interaction at the predicted pose and predict again.
 
@@ -196,11 +199,12 @@ def reestimate_regions(
     the model predicts again from them, ``iterations`` times (0 = a single prediction). Returns the last
     prediction and, per round, the overlap (IoU, 2-D masks) between the regions used and the re-estimated
     ones: near 1 means the prediction reproduces its own input regions. ``clouds``: the scene's whole
-    observed clouds (A, B) when the caller has them already (else they are back-projected here).
+    observed clouds (A, B) when the caller has them already (else they are back-projected here). ``yaws``:
+    test-time yaw augmentation of every prediction (:func:`predict_scene`).
     """
     if iterations < 0:
         raise ValueError(f"reestimate_regions: iterations must be >= 0, got {iterations}")
-    pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up)
+    pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws)
     rounds: list[dict[str, Any]] = []
     if iterations == 0:
         pred.info["reestimation"] = rounds
@@ -216,7 +220,7 @@ def reestimate_regions(
         if mask_a.sum() < 32 or mask_b.sum() < 32:  # the prediction left the objects apart: keep it
             break
         new = NovelRegions(mask_a, mask_b, regions.score_a, regions.score_b, source=f"{regions.source}+reestimated")
-        pred = predict_scene(module, scene, new, backbone, feature_cache_dir=feature_cache_dir, up=up)
+        pred = predict_scene(module, scene, new, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws)
     pred.info["reestimation"] = rounds
     return pred, rounds
 

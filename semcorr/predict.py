@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TRACKER, first_regions, reestimate_rounds)
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, check_yaws, first_regions,
+                              reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -61,6 +62,9 @@ def _parser() -> argparse.ArgumentParser:
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
                              f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input or one trained on "
                              "the whole objects)")
+    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K",
+                        help="test-time augmentation: also predict with both clouds turned about the up axis in K "
+                             f"steps of 360°/K and merge the K estimates (1 = off; default {DEFAULT_TEST_YAWS})")
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
     return parser
 
@@ -92,6 +96,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
 
     if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
+    check_yaws(ns.yaws, "--yaws")
     module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
     hp = module.hparams
     objects = hp.get("objects", "region")
@@ -131,7 +136,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                           clouds=(full_a, full_b))
+                                           clouds=(full_a, full_b), yaws=ns.yaws)
         refinement: dict[str, Any] | None = None
         if ns.refine:
             refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
@@ -148,6 +153,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                         "score_manipulandum": regions.score_b},
             "reestimation": prediction.info.get("reestimation", []),
+            "test_yaws": ns.yaws,
             "refinement": refinement,
         }
         if ns.ply:

@@ -58,7 +58,7 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
         assert len(one["per_seed"]) == 1 and 0.0 <= one["mean"] <= 1.0
     assert 0.0 <= results["oracle"]["mean"] <= 1.0 and len(results["oracle"]["per_pair"]) == 2
     assert results["oracle"]["mean"] > 0.5  # the scripted pour works
-    assert results["runs"] == {"trained": 2, "resumed": 0}
+    assert results["runs"] == {"trained": 2, "checkpoints_reused": 0, "resumed": 0}
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
     assert "`semcorr` oracle regions; `taxpose` whole objects" in md
@@ -79,23 +79,42 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     # second run: everything is resumed, nothing trained, the per-seed files are untouched
     assert main(args) == 0
     again = json.loads((out / "results.json").read_text())
-    assert again["runs"] == {"trained": 0, "resumed": 2}
+    assert again["runs"] == {"trained": 0, "checkpoints_reused": 0, "resumed": 2}
     assert again["methods"] == results["methods"]
     assert run_file.stat().st_mtime_ns == mtime
     assert again["seconds"] < results["seconds"] / 2
 
     # a changed config (part matcher instead of oracle regions) is not taken from the stored results; the
-    # TAX-Pose baseline sees the whole objects whatever the regions, so its result is reused
+    # TAX-Pose baseline sees the whole objects whatever the regions, so its result is reused; the regions are
+    # a test-time setting, so semcorr's model is evaluated again from its checkpoint, not trained again
+    ckpt = run_file.with_suffix("") / "model.ckpt"
+    ckpt_mtime = ckpt.stat().st_mtime_ns
     assert main([*args[:-6], "--methods", "semcorr,taxpose", "--out", str(out)]) == 0
-    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "resumed": 1}
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 0, "checkpoints_reused": 1,
+                                                                    "resumed": 1}
+    assert ckpt.stat().st_mtime_ns == ckpt_mtime
+    first = record
     record = json.loads(run_file.read_text())
     assert record["config"]["novel_roi"] == "matcher" and len(record["per_pair"]) == 2
+    assert record["checkpoint_reused"] and record["train_seconds"] == first["train_seconds"]
     assert "`semcorr` `nearest_neighbor` matcher regions" in (out / "results.md").read_text()
     assert json.loads((out / "results.json").read_text())["part_matcher"] == "nearest_neighbor"
     baseline = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
     assert baseline["config"]["whole_objects"] and baseline["config"]["novel_roi"] == "whole"
     assert baseline["config"]["reestimate"] == 0 and baseline["config"]["matcher"] is None
     assert all(not d["reestimation"] for d in baseline["details"])
+
+    # test-time yaw augmentation is a test-time setting too: both models are re-evaluated from their
+    # checkpoints; a training setting (the step count) trains them again
+    assert main([*args[:-6], "--methods", "semcorr,taxpose", "--yaws", "4", "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["runs"] == {"trained": 0, "checkpoints_reused": 2, "resumed": 0} and results["yaws"] == 4
+    assert json.loads(run_file.read_text())["config"]["yaws"] == 4
+    assert "test-time yaws: 4" in (out / "results.md").read_text()
+    assert main([*args[:-6], "--methods", "semcorr,taxpose", "--yaws", "4", "--steps", "4", "--out", str(out)]) == 0
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 2, "checkpoints_reused": 0,
+                                                                    "resumed": 0}
+    assert ckpt.stat().st_mtime_ns != ckpt_mtime
 
 
 @pytest.mark.slow
@@ -107,7 +126,7 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
             "--methods", "semcorr,taxpose", "--jobs", "2", "--out", str(out)]
     assert main(args) == 0
     results = json.loads((out / "results.json").read_text())
-    assert results["runs"] == {"trained": 2, "resumed": 0}
+    assert results["runs"] == {"trained": 2, "checkpoints_reused": 0, "resumed": 0}
     for method in ("semcorr", "taxpose"):
         record = json.loads((out / "runs" / method / "shots1" / "seed0.json").read_text())
         assert record["train_pairs"] == [0] or len(record["train_pairs"]) == 1
@@ -118,11 +137,12 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
             if not d["collision"]:  # where the balls went: the three shares add up
                 assert abs(d["success"] + d["left_in_a"] + d["spilled"] - 1) < 1e-6
     assert main(args) == 0  # resumed from the workers' records
-    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 0, "resumed": 2}
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 0, "checkpoints_reused": 0,
+                                                                        "resumed": 2}
 
 
 def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
-    for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"]):
+    for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"], ["--yaws", "0"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err
     assert main(["bench", "mug-pour", "--profile", "smoke", "--part-matcher", "registraton", "--out",

@@ -23,6 +23,7 @@ def test_demo_writes_result_picture_and_checkpoint(tmp_path, capsys):
 
 @pytest.mark.parametrize("flags,message", [(["--steps", "0"], "--steps must be >= 1"),
                                            (["--view-augment", "-0.1"], "--view-augment must be a probability"),
+                                           (["--yaws", "0"], "--yaws must be an integer >= 1"),
                                            (["--objects", "whole", "--novel-roi", "oracle"], "drop --novel-roi")])
 def test_demo_rejects_bad_settings(capsys, flags, message):
     with pytest.raises(SystemExit) as err:

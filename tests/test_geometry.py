@@ -169,3 +169,39 @@ def test_rotation_to_z_maps_up_onto_z_including_degenerate_directions():
     torch.testing.assert_close(R.transpose(1, 2) @ R, torch.eye(3, dtype=torch.float64).expand(5, 3, 3))
     assert torch.allclose(torch.linalg.det(R), torch.ones(5, dtype=torch.float64))
     torch.testing.assert_close(R[1], torch.eye(3, dtype=torch.float64))  # already upright: no turn
+
+
+def test_yaw_transforms_are_the_cyclic_group_about_z():
+    Y = geo.yaw_transforms(4, torch.float64)
+    assert Y.shape == (4, 4, 4) and bool(geo.is_rigid(Y).all())
+    torch.testing.assert_close(Y[0], torch.eye(4, dtype=torch.float64))
+    torch.testing.assert_close(Y[1] @ torch.tensor([1.0, 0, 0, 1], dtype=torch.float64),
+                               torch.tensor([0.0, 1, 0, 1], dtype=torch.float64), atol=1e-12, rtol=0)  # +90° about z
+    torch.testing.assert_close(Y[1] @ Y[3], torch.eye(4, dtype=torch.float64), atol=1e-12, rtol=0)
+    assert torch.allclose(Y[:, 2, :], torch.tensor([0.0, 0, 1, 0], dtype=torch.float64))  # z untouched
+    with pytest.raises(ValueError, match="k must be >= 1"):
+        geo.yaw_transforms(0)
+
+
+def test_consensus_transform_averages_where_the_estimates_put_the_points():
+    g = torch.Generator().manual_seed(3)
+    P = torch.randn(2, 30, 3, generator=g, dtype=torch.float64)
+    T = geo.random_se3(2, generator=g, dtype=torch.float64)
+    # one estimate, or K equal ones: that estimate
+    torch.testing.assert_close(geo.consensus_transform(P, T.unsqueeze(0)), T, atol=1e-9, rtol=0)
+    torch.testing.assert_close(geo.consensus_transform(P, T.expand(5, 2, 4, 4)), T, atol=1e-9, rtol=0)
+    # pure translations: their mean; estimates spread symmetrically about T: T
+    shifts = geo.translation_transform(torch.tensor([[[0.1, 0, 0]] * 2, [[0, 0.3, 0]] * 2], dtype=torch.float64))
+    mean = geo.consensus_transform(P, shifts)
+    torch.testing.assert_close(mean[:, :3, 3], torch.tensor([[0.05, 0.15, 0.0]] * 2, dtype=torch.float64))
+    torch.testing.assert_close(mean[:, :3, :3], torch.eye(3, dtype=torch.float64).expand(2, 3, 3))
+    # estimates 45° either side of T (about z, after T): the consensus is much nearer T than either
+    Y = geo.yaw_transforms(8, torch.float64)[1]
+    spread = torch.stack([Y @ T, Y.T @ T])
+    C = geo.consensus_transform(P, spread)
+    assert float(geo.rotation_error_deg(spread[0], T).min()) == pytest.approx(45.0)
+    assert float(geo.rotation_error_deg(C, T).max()) < 4.5
+    # its cost is no worse than either estimate's
+    def cost(X):
+        return sum(((geo.transform_points(X, P) - geo.transform_points(E, P)) ** 2).sum() for E in spread)
+    assert cost(C) <= min(cost(E) for E in spread) + 1e-9

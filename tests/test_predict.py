@@ -75,9 +75,10 @@ def test_predict_with_the_3d_registration_matcher(trained):
     out = trained / "out_registration"
     rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
                "--scene", str(trained / "scene"), "--out", str(out), "--part-matcher", "registration",
-               "--reestimate", "0"])
+               "--reestimate", "0", "--yaws", "2"])
     assert rc == 0
     record = json.loads((out / "scene" / "prediction.json").read_text())
+    assert record["test_yaws"] == 2
     assert record["regions"]["source"] == "registration" and 0.0 < record["regions"]["score_manipulator"] <= 1.0
     scene = load_scene(trained / "scene")
     assert 0 < record["roi_points"]["manipulator"] < 0.6 * int(scene.mask_a.sum())
@@ -123,6 +124,16 @@ def test_predict_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
     rc = main(["predict", "--ckpt", str(tmp_path / "nope.ckpt"), "--demo", "d", "--scene", "s"])
     assert rc == 2
     assert "nope.ckpt: no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_predict_bad_yaws_is_a_clear_error(trained, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
+               "--scene", str(trained / "scene"), "--out", str(out), "--yaws", "0"])
+    assert rc != 0
+    assert "--yaws must be an integer >= 1" in capsys.readouterr().err
+    assert not out.exists()
 
 
 @pytest.mark.slow

@@ -234,6 +234,42 @@ def test_predict_transform_is_frame_consistent():
     np.testing.assert_allclose(T2, G @ T @ np.linalg.inv(G), atol=2e-4)  # float32 round-off
 
 
+def test_yaw_augmentation_makes_the_prediction_equivariant_to_its_yaws():
+    """With ``yaws=K`` the K turned predictions of a scene turned by 360°/K about the up axis through B's
+    centroid are those of the unturned scene, permuted: the merged prediction turns with the scene exactly.
+    A single prediction of an untrained model does not (the check is not vacuous); ``yaws=1`` is the plain
+    prediction; bad values are a clear error."""
+    from semcorr.geometry import yaw_transforms
+    from semcorr.model.module import CrossPoseModule
+
+    torch.manual_seed(0)
+    module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4,
+                             up_axis=[0.0, 0.0, 1.0])
+    for head in (module.model.residual_a, module.model.residual_b):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    pair = make_synthetic_pair(seed=7, feature_dim=4, n_points=40)
+    pa, pb = pair.points_a.astype(np.float64), pair.points_b.astype(np.float64)
+    c = pb.mean(0)
+    G = np.eye(4)
+    G[:3, 3] = c
+    G = G @ yaw_transforms(4, torch.float64)[1].numpy() @ np.linalg.inv(G)  # +90° about z through B's centroid
+
+    def turned(yaws):
+        return module.predict_transform((pa @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_a,
+                                        (pb @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_b, yaws=yaws)
+
+    plain = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
+    np.testing.assert_allclose(module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b,
+                                                        yaws=1), plain)
+    assert np.abs(turned(1) - G @ plain @ np.linalg.inv(G)).max() > 1e-3
+    merged = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, yaws=4)
+    np.testing.assert_allclose(turned(4), G @ merged @ np.linalg.inv(G), atol=5e-4)
+    assert np.abs(merged - plain).max() > 1e-4  # the augmentation changes the estimate
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="yaws must be an integer >= 1"):
+            module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, yaws=bad)
+
+
 # ---------------------------------------------------------------------------- overfit
 def overfit_run(tmp_path, steps: int = 150, seed: int = 4, lr: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """Train a small SemCorrModel on ONE synthetic pair (two distinct random shapes, A carved to fit B,

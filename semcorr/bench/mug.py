@@ -36,7 +36,7 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_VIEW_AUGMENT, reestimate_rounds)
+                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -127,6 +127,8 @@ class BenchConfig:
     profile: Profile = field(default_factory=Profile)
     quick: bool = False
     refine: bool = True
+    #: test-time yaw augmentation of every prediction (CrossPoseModule.predict_transform; 1 = off)
+    yaws: int = DEFAULT_TEST_YAWS
     #: re-estimation rounds for every method; None = each method's default (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
     novel_roi: str = "matcher"
@@ -149,7 +151,21 @@ class BenchConfig:
         return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate)
 
     def run_key(self, method: str) -> dict[str, Any]:
-        """Everything a (method, shots, seed) result depends on besides shots and seed."""
+        """Everything a (method, shots, seed) result depends on besides shots and seed: what its training
+        depends on (:meth:`train_key`) and the test-time settings."""
+        p = self.profile
+        return {
+            **self.train_key(method),
+            "matcher": (None if self.region_source(method) in ("oracle", "whole")
+                        else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
+            "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
+            "test_pairs": self.test_indices(),
+            **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
+        }
+
+    def train_key(self, method: str) -> dict[str, Any]:
+        """What a (method, shots, seed) model depends on besides shots and seed: a finished run whose record
+        has the same training part keeps its checkpoint when only test-time settings change."""
         p = self.profile
         return {
             "version": BENCH_VERSION,
@@ -157,12 +173,10 @@ class BenchConfig:
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
             "backbone": p.backbone if METHODS[method].features else None,
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
-            "matcher": (None if self.region_source(method) in ("oracle", "whole")
-                        else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "whole_objects": METHODS[method].whole_objects,
-            "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method), "steps": p.steps, "batch_size": p.batch_size,
+            "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, **self.rack_key(),
-            "n_train_pairs": p.n_train_pairs, "test_pairs": self.test_indices(),
+            "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
         }
 
@@ -313,8 +327,11 @@ def _progress():
                     console=Console(stderr=True), transient=False)
 
 
-def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir: Path) -> dict[str, Any]:
-    """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs."""
+def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir: Path,
+            trained: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs. ``trained``: the
+    record of an earlier run of the same model (same :meth:`BenchConfig.train_key`) whose checkpoint
+    ``run_dir/model.ckpt`` is loaded instead of training again."""
     import cv2
 
     from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
@@ -328,12 +345,18 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                         batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                         model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
                         view_augment=p.view_augment, objects=m.objects)
-    t_train = time.perf_counter()
-    module, _ = fit_pairs(pairs, one, run_dir)
-    t_train = time.perf_counter() - t_train
-    import wandb
+    if trained is not None:
+        from semcorr.model.module import CrossPoseModule
 
-    wandb.finish()  # the next fit gets its own offline run in its own folder
+        module = CrossPoseModule.load_from_checkpoint(run_dir / "model.ckpt", map_location="cpu")
+        t_train = float(trained["train_seconds"])
+    else:
+        t_train = time.perf_counter()
+        module, _ = fit_pairs(pairs, one, run_dir)
+        t_train = time.perf_counter() - t_train
+        import wandb
+
+        wandb.finish()  # the next fit gets its own offline run in its own folder
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
@@ -344,7 +367,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             regions = ws.regions(chosen[0], j, cfg.region_source(method))
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
-                                              feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b))
+                                              feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b),
+                                              yaws=cfg.yaws)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
@@ -506,7 +530,8 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     cols = [str(k) for k in cfg.shots]
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
-             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}; "
+             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
+             f"test-time yaws: {cfg.yaws}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -547,12 +572,27 @@ def _record_path(out: Path, method: str, shots: int, seed: int) -> Path:
     return out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
 
 
+def _reusable(path: Path, train_key: dict[str, Any]) -> dict[str, Any] | None:
+    """The finished record at ``path`` when its model was trained as ``train_key`` says and its checkpoint is
+    still there (the record is written after the checkpoint, so the checkpoint is whole), else None."""
+    if not (path.exists() and (path.with_suffix("") / "model.ckpt").exists()):
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    config = record.get("config") or {}
+    same = all(config.get(k) == v for k, v in json.loads(json.dumps(train_key)).items())
+    return record if same and "train_seconds" in record else None
+
+
 def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress) -> dict[str, Any]:
     """Run one (method, shots, seed) and write its record atomically (what resuming reads)."""
     path = _record_path(ws.out, method, shots, seed)
     key = ws.cfg.run_key(method)
-    record = run_one(ws, method, shots, seed, progress, path.with_suffix(""))
-    record.update(config_hash=_key_hash(key), config=key)
+    trained = _reusable(path, ws.cfg.train_key(method))
+    record = run_one(ws, method, shots, seed, progress, path.with_suffix(""), trained)
+    record.update(config_hash=_key_hash(key), config=key, checkpoint_reused=trained is not None)
     atomic_write_text(path, json.dumps(record, indent=1))
     return record
 
@@ -618,18 +658,19 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
                 trained += 1
                 progress.advance(bar)
         oracle = oracle_success(ws)
+    reused = sum(bool(records[j].get("checkpoint_reused")) for j in pending)
     results: dict[str, dict[str, list[float]]] = {m: {str(k): [] for k in cfg.shots} for m in cfg.methods}
     for seed, shots, method in jobs:
         results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
-        "quick": cfg.quick, "refine": cfg.refine, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
+        "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
                             for k in cfg.shots} for m in cfg.methods},
-        "oracle": oracle, "runs": {"trained": trained, "resumed": done},
+        "oracle": oracle, "runs": {"trained": trained - reused, "checkpoints_reused": reused, "resumed": done},
         "seconds": round(time.perf_counter() - t0, 1),
     }
     atomic_write_text(out / "results.json", json.dumps(summary, indent=2))
@@ -652,6 +693,9 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
+    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K",
+                        help="test-time augmentation of every prediction: also predict with both clouds turned about "
+                             f"the up axis in K steps of 360°/K and merge the estimates (1 = off; default {DEFAULT_TEST_YAWS})")
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the test regions at the predicted pose, for every method (0 = "
                              f"none; default {DEFAULT_REESTIMATE_GEOMETRY} for geometry-only methods, "
@@ -688,6 +732,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                          f"valid: {', '.join(METHODS)}")
     if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
+    check_yaws(ns.yaws, "--yaws")
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
         raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
     profile = replace(PROFILES[ns.profile])
@@ -720,8 +765,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
             profile.rack_pegs = ns.rack_pegs or None
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
-                      quick=ns.quick, refine=ns.refine, reestimate=ns.reestimate, novel_roi=ns.novel_roi,
-                      jobs=ns.jobs, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
+                      quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
+                      novel_roi=ns.novel_roi, jobs=ns.jobs, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
     return cfg, Path(ns.out)
 
 

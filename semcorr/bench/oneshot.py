@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, check_objects, first_regions,
-                              reestimate_rounds)
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, check_objects, check_yaws,
+                              first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -69,10 +69,12 @@ class OneShotConfig:
     #: rounds of re-estimating the novel regions at the predicted pose (semcorr.inference.reestimate_regions)
     #: None = the default for the model's input (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
-
+    #: test-time yaw augmentation of the prediction (CrossPoseModule.predict_transform; 1 = off)
+    yaws: int = DEFAULT_TEST_YAWS
 
     def __post_init__(self) -> None:
         check_objects(self.objects, "OneShotConfig")
+        check_yaws(self.yaws, "OneShotConfig.yaws")
         if self.novel_roi not in (None, "matcher", "oracle", "whole"):
             raise ValueError(f"novel_roi must be 'matcher', 'oracle' or 'whole', got {self.novel_roi!r}")
         first_regions(self.objects, self.novel_roi)  # a whole-object model with a region source: ValueError
@@ -240,11 +242,12 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
     rounds = reestimate_rounds(cfg.model_features, cfg.reestimate, cfg.objects)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                       clouds=(full_a, full_b))
+                                       clouds=(full_a, full_b), yaws=cfg.yaws)
     refinement = None
     if cfg.refine:
         refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
-    lap(f"regions ({regions.source}) + predict{f' + {rounds} re-estimation rounds' if rounds else ''}"
+    lap(f"regions ({regions.source}) + predict{f' at {cfg.yaws} yaws' if cfg.yaws > 1 else ''}"
+        f"{f' + {rounds} re-estimation rounds' if rounds else ''}"
         f"{' + refine' if cfg.refine else ''}", t0)
 
     t0 = time.perf_counter()
@@ -264,6 +267,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                     "score_manipulandum": regions.score_b},
         "reestimation": prediction.info.get("reestimation", []),
+        "test_yaws": cfg.yaws,
         "refinement": refinement,
     }, indent=2))
     summary = {
@@ -310,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
                              f"default {defaults.view_augment})")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
                         help="collision-free refinement of the predicted pose (default on)")
+    parser.add_argument("--yaws", type=int, default=defaults.yaws, metavar="K",
+                        help="test-time augmentation: also predict with both clouds turned about the up axis in K "
+                             f"steps of 360°/K and merge the estimates (1 = off; default {defaults.yaws})")
     ns = parser.parse_args(argv)
     if ns.steps < 1:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
@@ -318,10 +325,14 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= ns.view_augment <= 1.0:
         parser.error(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
     try:
+        check_yaws(ns.yaws, "--yaws")
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
         cfg = OneShotConfig(backbone=ns.backbone, model=ns.model, part_matcher=ns.part_matcher,
                             novel_roi=ns.novel_roi, objects=ns.objects, steps=ns.steps, d_thres=ns.d_thres,
                             seed=ns.seed, refine=ns.refine, reestimate=ns.reestimate,
-                            model_features=ns.model_features, view_augment=ns.view_augment)
+                            model_features=ns.model_features, view_augment=ns.view_augment, yaws=ns.yaws)
     except ValueError as exc:  # e.g. --objects whole with --novel-roi oracle
         parser.error(str(exc))
     if ns.paper_size:

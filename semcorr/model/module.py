@@ -8,8 +8,8 @@ import lightning as L
 import numpy as np
 import torch
 
-from semcorr.defaults import check_objects
-from semcorr.geometry import rotation_error_deg, rotation_to_z, transform_points
+from semcorr.defaults import check_objects, check_yaws
+from semcorr.geometry import consensus_transform, rotation_error_deg, rotation_to_z, transform_points, yaw_transforms
 from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import create_model
 
@@ -145,13 +145,31 @@ class CrossPoseModule(L.LightningModule):
         return torch.optim.Adam(self.model.parameters(), lr=self.hparams.lr)
 
     # ------------------------------------------------------------------ inference
+    def _yaw_consensus(self, pa_n, fa, pb_n, fb, yaws: int) -> torch.Tensor:
+        """(B, 4, 4) float64 normalised-frame transform merged from predictions on the clouds (B, N, 3) /
+        (B, M, 3) turned by each of :func:`~semcorr.geometry.yaw_transforms` ``(yaws)`` (one forward pass
+        each, so memory stays that of one prediction)."""
+        Y = yaw_transforms(yaws, torch.float64, pa_n.device)
+        estimates = []
+        for Y_k in Y:
+            R_k = Y_k[:3, :3].to(pa_n.dtype)
+            T_rot = self.model(pa_n @ R_k.T, fa, pb_n @ R_k.T, fb).T_pred.double()
+            estimates.append(Y_k.T @ T_rot @ Y_k)  # the motion in the unturned frame: Y⁻¹ T' Y
+        return consensus_transform(pa_n.double(), torch.stack(estimates))
+
     @torch.no_grad()
-    def predict_transform(self, points_a, feats_a, points_b, feats_b, up=None):
+    def predict_transform(self, points_a, feats_a, points_b, feats_b, up=None, yaws: int = 1):
         """``T_goal_from_start`` for A relative to B: inputs (N, 3)/(N, C)/(M, 3)/(M, C) or batched
         (B, N, 3)/…, metres, numpy or torch → (4, 4) or (B, 4, 4) float64 (numpy if ``points_a`` was
         numpy, else a torch tensor on the module's device). ``up``: (3,) or (B, 3) world-up direction in the
         points' frame, as in training (the data module's ``up_axis`` when None). Uses eval mode, restoring
-        the previous mode."""
+        the previous mode.
+
+        ``yaws`` > 1 is test-time augmentation: both clouds are also turned about the up axis through B's
+        centroid by 360°/``yaws`` steps (the training's scene-yaw augmentation makes every yaw a valid
+        input), each prediction is turned back, and the ``yaws`` estimates are merged by
+        :func:`~semcorr.geometry.consensus_transform` on A's points. It costs ``yaws`` forward passes."""
+        yaws = check_yaws(yaws, "predict_transform: yaws")
         as_numpy = isinstance(points_a, np.ndarray)
         tensors = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x) for x in (points_a, feats_a, points_b, feats_b)]
         single = tensors[0].dim() == 2
@@ -162,8 +180,11 @@ class CrossPoseModule(L.LightningModule):
         self.eval()
         try:
             pa_n, pb_n, frame = self._normalise(pa, pb, self._up(up, pa.shape[0]))
-            out = self.model(pa_n, fa, pb_n, fb)
-            T = self._to_metric_T(out.T_pred.double(), (frame[0].double(), frame[1].double()))
+            if yaws == 1:
+                T_n = self.model(pa_n, fa, pb_n, fb).T_pred.double()
+            else:
+                T_n = self._yaw_consensus(pa_n, fa, pb_n, fb, yaws)
+            T = self._to_metric_T(T_n, (frame[0].double(), frame[1].double()))
         finally:
             self.train(was_training)
         if single:
