@@ -12,8 +12,9 @@ DEFAULT_TRACKER = "ground_truth"
 DEFAULT_REESTIMATE_GEOMETRY = 4
 DEFAULT_REESTIMATE_FEATURES = 0
 #: test-time yaw augmentation (CrossPoseModule.predict_transform ``yaws``): each prediction is also made with both
-#: clouds turned about the up axis in this many steps of 360°/N, and the estimates are merged (1 = off)
-DEFAULT_TEST_YAWS = 1
+#: clouds turned about the up axis in this many steps of 360°/N, and the estimates are merged (1 = off). On
+#: simulated Mug-Pour, 8 raised or kept every method's success on every 1-shot checkpoint measured (README)
+DEFAULT_TEST_YAWS = 8
 #: probability of the training-time view (back-face culling) augmentation per object and sample
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
 #: on simulated Mug-Pour it doubled the success of oracle regions (see the README)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.contracts import Backbone, PartMatcher
+from semcorr.defaults import DEFAULT_TEST_YAWS
 from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
 from semcorr.perception.features import FeatureSettings
@@ -92,7 +93,7 @@ def predict_scene(
     feature_cache_dir: Any = None,
     cloud_options: CloudOptions | None = None,
     up: np.ndarray | None = None,
-    yaws: int = 1,
+    yaws: int = DEFAULT_TEST_YAWS,
 ) -> Prediction:
     """Predict ``T_goal_from_observed`` for ``scene`` with a trained ``CrossPoseModule``.
 
@@ -100,7 +101,8 @@ def predict_scene(
     demonstrations (each object cropped around its own mask), so they live in the space the model was
     trained on. ``up``: (3,)
     world-up direction in the camera frame (default: the scene's table normal, as for the demonstrations).
-    ``yaws``: test-time yaw augmentation of the model (``CrossPoseModule.predict_transform``; 1 = off).
+    ``yaws``: test-time yaw augmentation of the model (``CrossPoseModule.predict_transform``; 1 = off; the
+    project's default, :data:`semcorr.defaults.DEFAULT_TEST_YAWS`, when not given).
     """
     expected = int(getattr(module, "feature_dim", 0))
     got = 0 if backbone is None else int(backbone.feature_dim)
@@ -188,7 +190,7 @@ def reestimate_regions(
     feature_cache_dir: Any = None,
     up: np.ndarray | None = None,
     clouds: tuple[ObjectCloud, ObjectCloud] | None = None,
-    yaws: int = 1,
+    yaws: int = DEFAULT_TEST_YAWS,
 ) -> tuple[Prediction, list[dict[str, Any]]]:
     """Predict, then re-estimate the regions of interaction at the predicted pose and predict again.
 

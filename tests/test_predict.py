@@ -182,6 +182,13 @@ def test_reestimate_regions_rounds_and_bad_input(tmp_path):
     module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=0)
     pred0, rounds0 = reestimate_regions(module, scene, regions, estimator, None, iterations=0)
     assert rounds0 == [] and pred0.regions is regions
+    from semcorr.defaults import DEFAULT_TEST_YAWS
+
+    assert pred0.info["yaws"] == DEFAULT_TEST_YAWS  # the project's test-time augmentation unless told
+    plain, _ = reestimate_regions(module, scene, regions, estimator, None, iterations=0, yaws=1)
+    assert plain.info["yaws"] == 1
+    if DEFAULT_TEST_YAWS > 1:
+        assert np.abs(plain.T_goal_from_observed - pred0.T_goal_from_observed).max() > 1e-6
     pred, rounds = reestimate_regions(module, scene, regions, estimator, None, iterations=2)
     assert 1 <= len(rounds) <= 2 and pred.info["reestimation"] == rounds
     for r in rounds:
