@@ -13,7 +13,8 @@ DEFAULT_REESTIMATE_GEOMETRY = 4
 DEFAULT_REESTIMATE_FEATURES = 0
 #: test-time yaw augmentation (CrossPoseModule.predict_transform ``yaws``): each prediction is also made with both
 #: clouds turned about the up axis in this many steps of 360°/N, and the estimates are merged (1 = off). On
-#: simulated Mug-Pour, 8 raised or kept every method's success on every 1-shot checkpoint measured (README)
+#: simulated 1-shot Mug-Pour, 8 raised the whole-object model on 5 of 5 seeds (78 → 83 %) and the feature model
+#: on 4 of 5, and left TAX-Pose and the geometry-only region model level on average (README)
 DEFAULT_TEST_YAWS = 8
 #: probability of the training-time view (back-face culling) augmentation per object and sample
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
