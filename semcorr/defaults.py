@@ -16,6 +16,9 @@ DEFAULT_REESTIMATE_FEATURES = 0
 #: simulated 1-shot Mug-Pour, 8 raised the whole-object model on 5 of 5 seeds (78 → 83 %) and the feature model
 #: on 4 of 5, and left TAX-Pose and the geometry-only region model level on average (README)
 DEFAULT_TEST_YAWS = 8
+#: the ``--yaws`` help of every command that predicts
+YAWS_HELP = ("test-time augmentation: also predict with both clouds turned about the up axis in K steps of 360°/K and "
+             f"merge the K estimates (1 = off; default {DEFAULT_TEST_YAWS})")
 #: probability of the training-time view (back-face culling) augmentation per object and sample
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
 #: on simulated Mug-Pour it doubled the success of oracle regions (see the README)

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, check_yaws, first_regions,
-                              reestimate_rounds)
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_yaws,
+                              first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -62,9 +62,7 @@ def _parser() -> argparse.ArgumentParser:
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
                              f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input or one trained on "
                              "the whole objects)")
-    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K",
-                        help="test-time augmentation: also predict with both clouds turned about the up axis in K "
-                             f"steps of 360°/K and merge the K estimates (1 = off; default {DEFAULT_TEST_YAWS})")
+    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
     return parser
 
@@ -153,7 +151,7 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
             "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                         "score_manipulandum": regions.score_b},
             "reestimation": prediction.info.get("reestimation", []),
-            "test_yaws": ns.yaws,
+            "test_yaws": prediction.info["yaws"],
             "refinement": refinement,
         }
         if ns.ply:

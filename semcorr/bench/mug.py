@@ -36,7 +36,7 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, check_yaws, reestimate_rounds)
+                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAWS_HELP, check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -339,18 +339,18 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
-    pairs = [ws.pair(i, m.features, m.objects) for i in chosen]
-    one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
-                        steps=p.steps,
-                        batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
-                        model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
-                        view_augment=p.view_augment, objects=m.objects)
-    if trained is not None:
+    if trained is not None:  # the training pairs are not built again: only their names are recorded
         from semcorr.model.module import CrossPoseModule
 
         module = CrossPoseModule.load_from_checkpoint(run_dir / "model.ckpt", map_location="cpu")
-        t_train = float(trained["train_seconds"])
+        t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
     else:
+        pairs = [ws.pair(i, m.features, m.objects) for i in chosen]
+        pair_names = [pair.meta["source"] for pair in pairs]
+        one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
+                            steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
+                            model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
+                            view_augment=p.view_augment, objects=m.objects)
         t_train = time.perf_counter()
         module, _ = fit_pairs(pairs, one, run_dir)
         t_train = time.perf_counter() - t_train
@@ -393,7 +393,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     progress.remove_task(bar)
     return {
         "method": method, "shots": shots, "seed": seed, "train_pairs": chosen,
-        "train_pair_names": [pair.meta["source"] for pair in pairs],
+        "train_pair_names": pair_names,
         **({"train_handle_view_deg": [pose_diagnostics(ws.demo(i))["handle_view_deg"] for i in chosen]}
            if cfg.task == "mug-rack" else {}),
         "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
@@ -572,25 +572,25 @@ def _record_path(out: Path, method: str, shots: int, seed: int) -> Path:
     return out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
 
 
-def _reusable(path: Path, train_key: dict[str, Any]) -> dict[str, Any] | None:
-    """The finished record at ``path`` when its model was trained as ``train_key`` says and its checkpoint is
-    still there (the record is written after the checkpoint, so the checkpoint is whole), else None."""
-    if not (path.exists() and (path.with_suffix("") / "model.ckpt").exists()):
+def _reusable(previous: dict[str, Any] | None, train_key: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
+    """``previous``, the finished record of an earlier configuration of this run, when its model was trained as
+    ``train_key`` says and its checkpoint is still in ``run_dir`` (the record is written after the checkpoint,
+    so the checkpoint is whole), else None."""
+    if previous is None or not (run_dir / "model.ckpt").exists():
         return None
-    try:
-        record = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return None
-    config = record.get("config") or {}
+    config = previous.get("config") or {}
     same = all(config.get(k) == v for k, v in json.loads(json.dumps(train_key)).items())
-    return record if same and "train_seconds" in record else None
+    return previous if same and "train_seconds" in previous else None
 
 
-def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress) -> dict[str, Any]:
-    """Run one (method, shots, seed) and write its record atomically (what resuming reads)."""
+def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress,
+                  previous: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run one (method, shots, seed) and write its record atomically (what resuming reads). ``previous``: the
+    record the run left under another configuration, whose checkpoint is reused when only test-time settings
+    differ."""
     path = _record_path(ws.out, method, shots, seed)
     key = ws.cfg.run_key(method)
-    trained = _reusable(path, ws.cfg.train_key(method))
+    trained = _reusable(previous, ws.cfg.train_key(method), path.with_suffix(""))
     record = run_one(ws, method, shots, seed, progress, path.with_suffix(""), trained)
     record.update(config_hash=_key_hash(key), config=key, checkpoint_reused=trained is not None)
     atomic_write_text(path, json.dumps(record, indent=1))
@@ -606,7 +606,8 @@ def _warm(ws: Workspace, pending: list[tuple[int, int, str]]) -> None:
                 ws.roi(i)
 
 
-def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str) -> dict[str, Any]:
+def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str,
+             previous: dict[str, Any] | None) -> dict[str, Any]:
     """Worker process of ``--jobs N``: its share of the CPU threads, its own workspace, no live display."""
     import os
 
@@ -615,7 +616,7 @@ def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str) ->
 
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // cfg.jobs))
     with Progress(disable=True) as quiet:
-        return _run_and_save(Workspace(cfg, out), method, shots, seed, quiet)
+        return _run_and_save(Workspace(cfg, out), method, shots, seed, quiet, previous)
 
 
 def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
@@ -629,12 +630,13 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     seeds = [0] if cfg.quick else list(range(cfg.seeds))
     jobs = [(s, k, m) for s in seeds for k in cfg.shots for m in cfg.methods]
     records: dict[tuple[int, int, str], dict[str, Any]] = {}
+    previous: dict[tuple[int, int, str], dict[str, Any]] = {}  # records of another configuration
     for seed, shots, method in jobs:
         path = _record_path(out, method, shots, seed)
         if path.exists():
             record = json.loads(path.read_text())
-            if record.get("config_hash") == _key_hash(cfg.run_key(method)):
-                records[(seed, shots, method)] = record
+            same = record.get("config_hash") == _key_hash(cfg.run_key(method))
+            (records if same else previous)[(seed, shots, method)] = record
     pending = [j for j in jobs if j not in records]
     done, trained = len(records), 0
     with _progress() as progress:
@@ -646,7 +648,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
 
             progress.update(bar, description=f"{cfg.task}: {len(pending)} runs, {cfg.jobs} in parallel")
             with ProcessPoolExecutor(cfg.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_job, cfg, out, *job): job for job in pending}
+                futures = {pool.submit(_run_job, cfg, out, *job, previous.get(job)): job for job in pending}
                 for future in as_completed(futures):
                     records[futures[future]] = future.result()
                     trained += 1
@@ -654,7 +656,8 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         else:
             for seed, shots, method in pending:
                 progress.update(bar, description=f"{cfg.task}: {method} {shots}-shot seed {seed}")
-                records[(seed, shots, method)] = _run_and_save(ws, method, shots, seed, progress)
+                records[(seed, shots, method)] = _run_and_save(ws, method, shots, seed, progress,
+                                                               previous.get((seed, shots, method)))
                 trained += 1
                 progress.advance(bar)
         oracle = oracle_success(ws)
@@ -693,9 +696,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
-    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K",
-                        help="test-time augmentation of every prediction: also predict with both clouds turned about "
-                             f"the up axis in K steps of 360°/K and merge the estimates (1 = off; default {DEFAULT_TEST_YAWS})")
+    parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the test regions at the predicted pose, for every method (0 = "
                              f"none; default {DEFAULT_REESTIMATE_GEOMETRY} for geometry-only methods, "

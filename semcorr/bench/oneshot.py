@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, check_objects, check_yaws,
-                              first_regions, reestimate_rounds)
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, YAWS_HELP, check_objects,
+                              check_yaws, first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -267,7 +267,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
                     "score_manipulandum": regions.score_b},
         "reestimation": prediction.info.get("reestimation", []),
-        "test_yaws": cfg.yaws,
+        "test_yaws": prediction.info["yaws"],
         "refinement": refinement,
     }, indent=2))
     summary = {
@@ -314,9 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"default {defaults.view_augment})")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=defaults.refine,
                         help="collision-free refinement of the predicted pose (default on)")
-    parser.add_argument("--yaws", type=int, default=defaults.yaws, metavar="K",
-                        help="test-time augmentation: also predict with both clouds turned about the up axis in K "
-                             f"steps of 360°/K and merge the estimates (1 = off; default {defaults.yaws})")
+    parser.add_argument("--yaws", type=int, default=defaults.yaws, metavar="K", help=YAWS_HELP)
     ns = parser.parse_args(argv)
     if ns.steps < 1:
         parser.error(f"--steps must be >= 1, got {ns.steps}")
