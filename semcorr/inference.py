@@ -54,18 +54,32 @@ class Prediction:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+def scene_up(scene: Scene) -> np.ndarray:
+    """(3,) unit world-up direction of ``scene`` in its camera frame: the table normal, fitted on the depth
+    pixels outside both object masks (:func:`~semcorr.perception.segment.table_up`). Fit it once per scene
+    and pass it to :func:`transfer_regions` and :func:`predict_scene` / :func:`reestimate_regions`. Raises
+    ``ValueError`` naming the scene when no table plane below the objects is found."""
+    from semcorr.perception.segment import table_up
+
+    try:
+        return table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
+    except ValueError as exc:
+        raise ValueError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
+
+
 def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: RegionOfInteraction,
-                     scene: Scene) -> NovelRegions:
+                     scene: Scene, up: np.ndarray | None = None) -> NovelRegions:
     """Transfer the demo's RoI masks (first frame) onto ``scene`` with ``matcher``; both objects' masks must be
-    known. A matcher with ``needs_depth`` also gets both images' depth (:class:`~semcorr.types.DepthView`,
-    with the demo's table normal ``demo_roi.up`` as its up direction). Raises ``ValueError`` when a
-    transferred region misses its object."""
+    known. A matcher with ``needs_depth`` also gets both images' depth (:class:`~semcorr.types.DepthView`),
+    the demo's with its table normal ``demo_roi.up`` as up direction, the scene's with ``up`` (3,) (camera
+    frame; default: :func:`scene_up`). Raises ``ValueError`` when a transferred region misses its object."""
     if scene.mask_a is None or scene.mask_b is None:
         raise ValueError(f"scene {scene.name!r}: object masks are needed to transfer the regions of interaction")
     depth_kwargs = {}
     if matcher.needs_depth:
         depth_kwargs = {"demo_depth": DepthView(demo.frames[0].depth, demo.intrinsics, demo_roi.up),
-                        "novel_depth": DepthView(scene.frame.depth, scene.intrinsics)}
+                        "novel_depth": DepthView(scene.frame.depth, scene.intrinsics,
+                                                 scene_up(scene) if up is None else np.asarray(up, np.float64))}
     out = []
     for role, roi_mask, demo_obj, novel_obj in (
         ("manipulator", demo_roi.mask_a, demo.mask_a, scene.mask_a),
@@ -100,7 +114,8 @@ def predict_scene(
     Features are computed with ``backbone`` (None: geometry only) on the same crop rule as for the
     demonstrations (each object cropped around its own mask), so they live in the space the model was
     trained on. ``up``: (3,)
-    world-up direction in the camera frame (default: the scene's table normal, as for the demonstrations).
+    world-up direction in the camera frame (default: the scene's table normal, :func:`scene_up`, as for the
+    demonstrations).
     ``yaws``: test-time yaw augmentation of the model (``CrossPoseModule.predict_transform``; 1 = off; the
     project's default, :data:`semcorr.defaults.DEFAULT_TEST_YAWS`, when not given).
     """
@@ -117,12 +132,7 @@ def predict_scene(
     roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options, crop_a)
     roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options, crop_b)
     if up is None:
-        from semcorr.perception.segment import table_up
-
-        try:
-            up = table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
-        except ValueError as exc:
-            raise ValueError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
+        up = scene_up(scene)
     T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features, up=up, yaws=yaws)
     return Prediction(np.asarray(T, np.float64), roi_a, roi_b, regions,
                       {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b),

@@ -85,8 +85,8 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
     from rich.progress import track
 
     from semcorr.geometry import transform_points
-    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, transfer_regions,
-                                   whole_object_regions)
+    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
+                                   transfer_regions, whole_object_regions)
     from semcorr.model.module import CrossPoseModule
     from semcorr.perception.io import load_demonstration, load_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -127,14 +127,15 @@ def _run(ns: argparse.Namespace, ckpt: Path) -> int:
                 demo_features = (whole_a.features, whole_b.features)
             scene = segment_scene(scene, seg_backbone, *demo_features)
             masks_from = "plane_cluster"
+        up = scene_up(scene)
         if novel_roi == "whole":
             regions = whole_object_regions(scene)
         else:
-            regions = transfer_regions(matcher, demo, roi, scene)
+            regions = transfer_regions(matcher, demo, roi, scene, up=up)
         full_a = cloud_from_scene(scene, scene.mask_a, None)
         full_b = cloud_from_scene(scene, scene.mask_b, None)
         prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                           clouds=(full_a, full_b), yaws=ns.yaws)
+                                           clouds=(full_a, full_b), up=up, yaws=ns.yaws)
         refinement: dict[str, Any] | None = None
         if ns.refine:
             refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()

@@ -257,8 +257,8 @@ def test_registration_bad_inputs_and_settings():
 
 def test_transfer_regions_gives_depth_only_to_matchers_that_need_it():
     """A 2-D matcher keeps its five-argument signature; a needs_depth matcher gets both images' DepthView, the
-    demo's with the demonstration's table normal as up."""
-    from semcorr.inference import transfer_regions
+    demo's with the demonstration's table normal as up, the scene's with its own table normal or the caller's up."""
+    from semcorr.inference import scene_up, transfer_regions
     from semcorr.types import Demonstration, ObjectCloud, RegionOfInteraction, RGBDFrame, Scene
 
     case, depth = _depth_case()
@@ -288,8 +288,13 @@ def test_transfer_regions_gives_depth_only_to_matchers_that_need_it():
     assert seen == ["flat", "flat"] and regions.mask_a.sum() == case["novel_object_mask"].sum()
     transfer_regions(Deep(), demo, roi, scene)
     demo_view, novel_view = seen[-1]
-    assert np.array_equal(demo_view.up, up) and novel_view.up is None
+    assert np.array_equal(demo_view.up, up) and np.allclose(novel_view.up, scene_up(scene))
     assert demo_view.depth is demo.frames[0].depth and novel_view.intrinsics == scene.intrinsics
+    # the scene's table normal faces the camera (the flat background), and an up given by the caller is used as is
+    assert novel_view.up[2] < -0.99
+    given = np.array([0.0, -0.6, -0.8])
+    transfer_regions(Deep(), demo, roi, scene, up=given)
+    assert np.array_equal(seen[-1][1].up, given)
 
 
 #: measured with the defaults (benchmarks/part_matcher_iou.py, 2-core CPU): novel pair test 0→1 seed 1,

@@ -200,6 +200,32 @@ def test_reestimate_regions_rounds_and_bad_input(tmp_path):
         reestimate_regions(module, scene, regions, estimator, None, iterations=-1)
 
 
+def test_scene_up_is_the_table_normal_and_names_a_scene_without_a_table(tmp_path):
+    """The up direction fitted once per novel scene is the world's +z seen from the camera (within 1°); a
+    scene whose dominant plane is not below its objects is a clear error naming the scene."""
+    from semcorr.inference import predict_scene, scene_up, whole_object_regions
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.sim import generate_mugs, make_pour_scene
+    from semcorr.sim.demos import DemoConfig
+    from semcorr.types import RGBDFrame
+
+    mugs = generate_mugs("test", 2, 0, tmp_path / "assets", decompose=False)
+    scene = make_pour_scene(mugs[0], mugs[1], seed=4, config=DemoConfig(render_trajectory=False))
+    up = scene_up(scene)
+    true_up = np.asarray(scene.meta["T_world_from_camera"])[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    assert np.degrees(np.arccos(np.clip(up @ true_up, -1.0, 1.0))) < 1.0
+    # the same scene with the depth mirrored about its mean: the table now lies in front of the objects
+    depth = scene.frame.depth
+    valid = depth > 0
+    flipped = np.where(valid, 2.0 * depth[valid].mean() - depth, 0.0).astype(np.float32)
+    bad = replace(scene, frame=RGBDFrame(scene.frame.color, flipped), name="no_table_below")
+    with pytest.raises(ValueError, match=r"scene 'no_table_below': cannot find the table plane"):
+        scene_up(bad)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=0)
+    with pytest.raises(ValueError, match=r"scene 'no_table_below': cannot find the table plane"):
+        predict_scene(module, bad, whole_object_regions(bad), None, yaws=1)
+
+
 @pytest.mark.slow
 def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
     """`--data.objects whole` trains on the demo's whole first-frame clouds (same motion, more points than the

@@ -301,7 +301,13 @@ class Workspace:
             return whole_object_regions(self.scene(j))
         demo = self.demo(demo_index)
         return self._get(("regions", demo_index, j), lambda: transfer_regions(
-            self.matcher(), demo, self.roi(demo_index), self.scene(j)))
+            self.matcher(), demo, self.roi(demo_index), self.scene(j), up=self.up(j)))
+
+    def up(self, j: int) -> np.ndarray:
+        """(3,) world-up of test scene ``j`` in its camera frame (the table normal, fitted once per scene)."""
+        from semcorr.inference import scene_up
+
+        return self._get(("up", j), lambda: scene_up(self.scene(j)))
 
     def full_clouds(self, j: int):
         from semcorr.perception.pipeline import cloud_from_scene
@@ -368,7 +374,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b),
-                                              yaws=cfg.yaws)
+                                              up=ws.up(j), yaws=cfg.yaws)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)

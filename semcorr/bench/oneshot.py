@@ -191,8 +191,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
 def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     import cv2
 
-    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, transfer_regions,
-                                   whole_object_regions)
+    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
+                                   transfer_regions, whole_object_regions)
     from semcorr.model.demo_data import training_pair
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
@@ -232,17 +232,18 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     lap(f"fit {cfg.model} ({cfg.steps} steps)", t0)
 
     t0 = time.perf_counter()
+    up = scene_up(scene)
     if cfg.first_regions == "oracle":
         regions = oracle_regions(scene, roi_estimator)
     elif cfg.first_regions == "whole":
         regions = whole_object_regions(scene)
     else:
         matcher = create_part_matcher(cfg.part_matcher)
-        regions = transfer_regions(matcher, demo, roi, scene)
+        regions = transfer_regions(matcher, demo, roi, scene, up=up)
     full_a, full_b = cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None)
     rounds = reestimate_rounds(cfg.model_features, cfg.reestimate, cfg.objects)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                       clouds=(full_a, full_b), yaws=cfg.yaws)
+                                       clouds=(full_a, full_b), up=up, yaws=cfg.yaws)
     refinement = None
     if cfg.refine:
         refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
