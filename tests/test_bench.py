@@ -63,6 +63,14 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
     assert "`semcorr` oracle regions; `taxpose` whole objects" in md
     assert "| mouth offset | tilt error |" in md
+    # the per-seed table: the seed's training pairs and each method's success on them
+    pairs = results["train_pairs"]["1"]
+    assert len(pairs) == 1 and pairs[0] == json.loads((out / "runs" / "semcorr" / "shots1" / "seed0.json")
+                                                      .read_text())["train_pairs"]
+    row = (f"| 1 | 0 | {', '.join(map(str, pairs[0]))} | "
+           f"{100 * results['methods']['semcorr']['shots']['1']['mean']:.0f} % | "
+           f"{100 * results['methods']['taxpose']['shots']['1']['mean']:.0f} % |")
+    assert "| shots | seed | training pairs | `semcorr` | `taxpose` |" in md and row in md
     for d in json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["details"]:
         assert d["mouth_offset_mm"] >= 0 and -180 <= d["tilt_err_deg"] <= 180  # the mouth against the oracle's
     assert results["diagnostics"]["taxpose"]["1"]["predictions"] == 2

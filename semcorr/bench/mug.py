@@ -478,6 +478,20 @@ def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _per_seed_lines(results: dict[str, Any]) -> list[str]:
+    """The per-seed table of ``results.md``: each seed's training pairs (shared by all methods) and each
+    method's success on them."""
+    methods = list(results["methods"])
+    lines = ["Per seed (% of balls poured / of mugs hung; every method trains on the same pairs):", "",
+             "| shots | seed | training pairs | " + " | ".join(f"`{m}`" for m in methods) + " |",
+             "|---|---|---|" + "---|" * len(methods)]
+    for k, per_seed_pairs in results.get("train_pairs", {}).items():
+        for seed, pairs in enumerate(per_seed_pairs):
+            cells = [f"{100 * results['methods'][m]['shots'][k]['per_seed'][seed]:.0f} %" for m in methods]
+            lines.append(f"| {k} | {seed} | {', '.join(str(i) for i in pairs)} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
 def _diagnostics_lines(cfg: BenchConfig, results: dict[str, Any]) -> list[str]:
     diag = results.get("diagnostics", {})
     rows = [(m, k, diag[m][k]) for m in diag for k in diag[m] if diag[m][k]]
@@ -549,6 +563,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
         lines.append(f"| {METHODS[method].label} (`{method}`) | " + " | ".join(cells) + f" | {ref_text} |")
     lines += ["", "Paper (Fig. 5 / section V-B): Mug-Pour 66/68/78 % vs TAX-Pose 53/55/56 % (1/2/5 shots); "
               "Mug-Rack arbitrary 78 % vs 41 %, upright 100 % both.", ""]
+    lines += _per_seed_lines(results)
     lines += _diagnostics_lines(cfg, results)
     atomic_write_text(out / "results.md", "\n".join(lines))
 
@@ -679,6 +694,8 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
                             for k in cfg.shots} for m in cfg.methods},
+        "train_pairs": {str(k): [records[(seed, k, cfg.methods[0])]["train_pairs"] for seed in seeds]
+                        for k in cfg.shots},
         "oracle": oracle, "runs": {"trained": trained - reused, "checkpoints_reused": reused, "resumed": done},
         "seconds": round(time.perf_counter() - t0, 1),
     }
