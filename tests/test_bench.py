@@ -70,7 +70,16 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     row = (f"| 1 | 0 | {', '.join(map(str, pairs[0]))} | "
            f"{100 * results['methods']['semcorr']['shots']['1']['mean']:.0f} % | "
            f"{100 * results['methods']['taxpose']['shots']['1']['mean']:.0f} % |")
+    assert "Per seed (% of balls poured;" in md
     assert "| shots | seed | training pairs | `semcorr` | `taxpose` |" in md and row in md
+    # success per test object: the smoke pool's two test pairs share the manipulator and differ in the target
+    by = results["by_object"]
+    targets = by["oracle"]["manipulandum"]
+    assert len(targets) == 2 and len(by["oracle"]["manipulator"]) == 1
+    per_pair = json.loads((out / "runs" / "semcorr" / "shots1" / "seed0.json").read_text())["per_pair"]
+    assert sorted(by["semcorr"]["1"]["manipulandum"].values()) == pytest.approx(sorted(per_pair), abs=1e-4)
+    assert "Success per test manipulandum" in md and "Success per test manipulator" not in md
+    assert "| oracle pose | – | " + " | ".join(f"{100 * v:.0f} %" for v in targets.values()) + " |" in md
     for d in json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["details"]:
         assert d["mouth_offset_mm"] >= 0 and -180 <= d["tilt_err_deg"] <= 180  # the mouth against the oracle's
     assert results["diagnostics"]["taxpose"]["1"]["predictions"] == 2
@@ -180,7 +189,8 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     assert len(record["train_handle_view_deg"]) == 1 and 0 <= record["train_handle_view_deg"][0] <= 180
     diag = results["diagnostics"]["taxpose"]["1"]
     assert diag["predictions"] == 2 and diag["n_near_view"] + diag["n_far_view"] == 2
-    assert "success, near view" in (out / "results.md").read_text()
+    md = (out / "results.md").read_text()
+    assert "success, near view" in md and "Per seed (% of mugs hung;" in md
 
     cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(out), "--rack-placement", "random",
                                  "--racks", "2", "--rack-pegs", "0"])

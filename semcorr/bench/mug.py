@@ -442,6 +442,17 @@ def summarise(per_seed: list[float]) -> dict[str, Any]:
     return {"mean": float(x.mean()), "stderr": stderr, "per_seed": [float(v) for v in x]}
 
 
+def by_object(ws: Workspace, runs: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Mean success per test object over ``runs`` (records with ``test_pairs`` and ``per_pair``): for each
+    role (``"manipulator"``, ``"manipulandum"``), object name → mean over the test pairs it is in."""
+    scores: dict[str, dict[str, list[float]]] = {"manipulator": {}, "manipulandum": {}}
+    for r in runs:
+        for j, success in zip(r["test_pairs"], r["per_pair"]):
+            for role, obj in zip(scores, ws.test_pool[j]):
+                scores[role].setdefault(obj.name, []).append(float(success))
+    return {role: {name: round(float(np.mean(v)), 4) for name, v in sorted(by.items())} for role, by in scores.items()}
+
+
 #: a test scene sees the handle "as a demonstration did" when their handle_view_deg differ by at most this
 NEAR_VIEW_DEG = 45.0
 
@@ -482,7 +493,8 @@ def _per_seed_lines(results: dict[str, Any]) -> list[str]:
     """The per-seed table of ``results.md``: each seed's training pairs (shared by all methods) and each
     method's success on them."""
     methods = list(results["methods"])
-    lines = ["Per seed (% of balls poured / of mugs hung; every method trains on the same pairs):", "",
+    what = "balls poured" if results["task"] == "mug-pour" else "mugs hung"
+    lines = [f"Per seed (% of {what}; every method trains on the same pairs):", "",
              "| shots | seed | training pairs | " + " | ".join(f"`{m}`" for m in methods) + " |",
              "|---|---|---|" + "---|" * len(methods)]
     for k, per_seed_pairs in results.get("train_pairs", {}).items():
@@ -490,6 +502,30 @@ def _per_seed_lines(results: dict[str, Any]) -> list[str]:
             cells = [f"{100 * results['methods'][m]['shots'][k]['per_seed'][seed]:.0f} %" for m in methods]
             lines.append(f"| {k} | {seed} | {', '.join(str(i) for i in pairs)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
+
+
+def _by_object_lines(results: dict[str, Any]) -> list[str]:
+    """``results.md`` tables of success per test object, one per role with more than one object (e.g. per
+    target mug for Mug-Pour), with the oracle pose's row as the ceiling."""
+    table = results.get("by_object", {})
+    oracle = table.get("oracle", {})
+    lines: list[str] = []
+    for role, of_role in oracle.items():
+        names = list(of_role)
+        if len(names) < 2:
+            continue
+        lines += [f"Success per test {role} (all seeds; the mean over the test pairs it is in):", "", "| method | shots | " + " | ".join(f"`{n}`" for n in names) + " |",
+                  "|---|---|" + "---|" * len(names),
+                  "| oracle pose | – | " + " | ".join(f"{100 * of_role[n]:.0f} %" for n in names) + " |"]
+        for method, by_k in table.items():
+            if method == "oracle":
+                continue
+            for k, by_role in by_k.items():
+                row = by_role.get(role, {})
+                lines.append(f"| `{method}` | {k} | " + " | ".join(f"{100 * row[n]:.0f} %" if n in row else "–"
+                                                                  for n in names) + " |")
+        lines.append("")
+    return lines
 
 
 def _diagnostics_lines(cfg: BenchConfig, results: dict[str, Any]) -> list[str]:
@@ -564,6 +600,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines += ["", "Paper (Fig. 5 / section V-B): Mug-Pour 66/68/78 % vs TAX-Pose 53/55/56 % (1/2/5 shots); "
               "Mug-Rack arbitrary 78 % vs 41 %, upright 100 % both.", ""]
     lines += _per_seed_lines(results)
+    lines += _by_object_lines(results)
     lines += _diagnostics_lines(cfg, results)
     atomic_write_text(out / "results.md", "\n".join(lines))
 
@@ -696,6 +733,9 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
                             for k in cfg.shots} for m in cfg.methods},
         "train_pairs": {str(k): [records[(seed, k, cfg.methods[0])]["train_pairs"] for seed in seeds]
                         for k in cfg.shots},
+        "by_object": {"oracle": by_object(ws, [{"test_pairs": cfg.test_indices(), **oracle}]),
+                      **{m: {str(k): by_object(ws, [records[(seed, k, m)] for seed in seeds]) for k in cfg.shots}
+                         for m in cfg.methods}},
         "oracle": oracle, "runs": {"trained": trained - reused, "checkpoints_reused": reused, "resumed": done},
         "seconds": round(time.perf_counter() - t0, 1),
     }
