@@ -23,7 +23,6 @@ is ambiguous to geometry and drifts about that axis.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -54,13 +53,10 @@ def _orthonormalise(T: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
-class _NoFit:
-    """Stand-in for a failed open3d registration result."""
-
-    transformation: np.ndarray
-    fitness: float = 0.0
-    inlier_rmse: float = 0.0
+#: a coloured-ICP refinement is kept only if its fitness (inlier fraction) is at most this much lower than the
+#: point-to-plane fit it started from, and its inlier RMSE at most this fraction higher
+COLOR_FITNESS_DROP = 0.01
+COLOR_RMSE_GROWTH = 0.02
 
 
 class ICPTracker(Tracker):
@@ -71,7 +67,8 @@ class ICPTracker(Tracker):
     in depth to the known static background are dropped (0 disables); ``background_distance``: frame points
     this far from the registered manipulator teach the background where it was unknown;
     ``coarse_distance``/``fine_distance``: ICP correspondence limits; ``colored``: coloured ICP (open3d,
-    ``lambda_geometric`` weight of geometry) in the fine pass instead of point-to-plane;
+    ``lambda_geometric`` weight of geometry) refines each fine point-to-plane fit, kept only where it fits the
+    geometry no worse;
     ``keyframe_every``/``keyframe_fitness``: when frames are merged into the model; ``new_surface_distance``:
     merge only frame points farther than this from the model (0 = merge all, voxel-averaged);
     ``min_points``: fewer segmented points → tracking lost (ValueError naming the frame); ``min_fitness``:
@@ -135,19 +132,28 @@ class ICPTracker(Tracker):
         return pcd
 
     def _icp(self, source, target, init: np.ndarray, distance: float, colored: bool = False):
+        """Point-to-plane ICP from ``init``; with ``colored``, coloured ICP then refines that fit, and its
+        result is kept only when it fits the geometry no worse (:data:`COLOR_FITNESS_DROP`,
+        :data:`COLOR_RMSE_GROWTH`): shading that changes as the object turns biases the colour term."""
         import open3d as o3d
 
         reg = o3d.pipelines.registration
         crit = reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=self.iterations)
-        if colored:
-            est = reg.TransformationEstimationForColoredICP(lambda_geometric=self.lambda_geometric,
-                                                            kernel=reg.TukeyLoss(k=distance))
-            try:
-                return reg.registration_colored_icp(source, target, distance, init, est, crit)
-            except RuntimeError:  # open3d raises when no point has a correspondence
-                return _NoFit(np.asarray(init))
         est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance))
-        return reg.registration_icp(source, target, distance, init, est, crit)
+        geometric = reg.registration_icp(source, target, distance, init, est, crit)
+        if not colored:
+            return geometric
+        est = reg.TransformationEstimationForColoredICP(lambda_geometric=self.lambda_geometric,
+                                                        kernel=reg.TukeyLoss(k=distance))
+        try:
+            refined = reg.registration_colored_icp(source, target, distance, geometric.transformation, est, crit)
+        except RuntimeError:  # open3d raises when no point has a correspondence
+            return geometric
+        check = reg.evaluate_registration(source, target, distance, refined.transformation)
+        if (check.fitness >= geometric.fitness - COLOR_FITNESS_DROP
+                and check.inlier_rmse <= geometric.inlier_rmse * (1 + COLOR_RMSE_GROWTH)):
+            return refined
+        return geometric
 
     def _register(self, demo, t, pts, px, on_bg, model, model_pts, T_init):
         """Segment frame t around the model at ``T_init`` and register it; None if too few points."""
