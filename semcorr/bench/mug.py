@@ -514,7 +514,8 @@ def _by_object_lines(results: dict[str, Any]) -> list[str]:
         names = list(of_role)
         if len(names) < 2:
             continue
-        lines += [f"Success per test {role} (all seeds; the mean over the test pairs it is in):", "", "| method | shots | " + " | ".join(f"`{n}`" for n in names) + " |",
+        lines += [f"Success per test {role} (all seeds; the mean over the test pairs it is in):", "",
+                  "| method | shots | " + " | ".join(f"`{n}`" for n in names) + " |",
                   "|---|---|" + "---|" * len(names),
                   "| oracle pose | – | " + " | ".join(f"{100 * of_role[n]:.0f} %" for n in names) + " |"]
         for method, by_k in table.items():

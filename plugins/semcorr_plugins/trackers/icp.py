@@ -149,9 +149,9 @@ class ICPTracker(Tracker):
             refined = reg.registration_colored_icp(source, target, distance, geometric.transformation, est, crit)
         except RuntimeError:  # open3d raises when no point has a correspondence
             return geometric
-        check = reg.evaluate_registration(source, target, distance, refined.transformation)
-        if (check.fitness >= geometric.fitness - COLOR_FITNESS_DROP
-                and check.inlier_rmse <= geometric.inlier_rmse * (1 + COLOR_RMSE_GROWTH)):
+        # open3d's fitness / inlier RMSE are geometric for either estimator, measured at the returned transform
+        if (refined.fitness >= geometric.fitness - COLOR_FITNESS_DROP
+                and refined.inlier_rmse <= geometric.inlier_rmse * (1 + COLOR_RMSE_GROWTH)):
             return refined
         return geometric
 
