@@ -83,6 +83,11 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     for d in json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["details"]:
         assert d["mouth_offset_mm"] >= 0 and -180 <= d["tilt_err_deg"] <= 180  # the mouth against the oracle's
     assert results["diagnostics"]["taxpose"]["1"]["predictions"] == 2
+    # each record says how well its model fits its own training pairs; the table shows the medians
+    fit = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["train_fit"]
+    assert len(fit) == 1 and 0 <= fit[0]["rot_err_deg"] <= 180 and fit[0]["trans_err_mm"] >= 0
+    assert results["diagnostics"]["taxpose"]["1"]["train_fit_median_rot_err_deg"] == round(fit[0]["rot_err_deg"], 1)
+    assert "| fit on training pairs |" in md and f"{round(fit[0]['rot_err_deg'], 1)}° / " in md
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pictures = list((out / "pictures").rglob("*.png"))
     assert pictures, "no prediction pictures written"
@@ -176,8 +181,8 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     from semcorr.bench.mug import BenchConfig, Workspace, _parse
 
     out = tmp_path / "rack"
-    assert main(["bench", "mug-rack", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods", "taxpose",
-                 "--out", str(out)]) == 0
+    assert main(["bench", "mug-rack", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods",
+                 "taxpose,semcorr-whole-sem", "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["task"] == "mug-rack"
     assert results["rack"] == {"n_racks": 1, "rack_pegs": 1, "rack_placement": "fixed"}
@@ -187,6 +192,10 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     assert record["config"]["rack_placement"] == "fixed" and len(record["per_pair"]) == 2
     assert all({"on_rack", "touches_table", "at_rest", "handle_view_deg"} <= set(d) for d in record["details"])
     assert len(record["train_handle_view_deg"]) == 1 and 0 <= record["train_handle_view_deg"][0] <= 180
+    # features on the whole objects: trained and tested with the backbone, no matcher
+    sem = json.loads((out / "runs" / "semcorr-whole-sem" / "shots1" / "seed0.json").read_text())
+    assert sem["config"]["backbone"] == "tiny_test" and sem["config"]["whole_objects"] is True
+    assert sem["config"]["matcher"] is None and len(sem["per_pair"]) == 2 and not sem["errors"]
     diag = results["diagnostics"]["taxpose"]["1"]
     assert diag["predictions"] == 2 and diag["n_near_view"] + diag["n_far_view"] == 2
     md = (out / "results.md").read_text()
@@ -204,3 +213,31 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     np.testing.assert_allclose(poses[0], poses[1])
     with pytest.raises(ValueError, match="--racks"):
         _parse("mug-rack", ["--out", str(out), "--racks", "0"])
+
+
+def test_training_fit_is_the_pose_error_on_the_pairs_as_given():
+    """``training_fit`` compares the model's prediction on each training pair (no yaws) with the pair's motion:
+    0° when the pair's motion is what the model predicts, 90° when it is turned by 90° more."""
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from semcorr.bench.mug import training_fit
+    from semcorr.model.data import TrainingPair
+    from semcorr.model.module import CrossPoseModule
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=0)
+    a = rng.normal(0, 0.03, (64, 3)).astype(np.float32)
+    b = (rng.normal(0, 0.03, (80, 3)) + [0.2, 0, 0]).astype(np.float32)
+    none = np.zeros((64, 0), np.float32), np.zeros((80, 0), np.float32)
+    up = np.array([0.0, 0.0, 1.0])
+    T = module.predict_transform(a, none[0], b, none[1], up=up, yaws=1)
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    moved_c = T[:3, :3] @ a.mean(0) + T[:3, 3]
+    turn[:3, 3] = moved_c - turn[:3, :3] @ moved_c  # about A's moved centroid: no translation error
+    pairs = [TrainingPair(a, none[0], b, none[1], T_goal, {}, up=up) for T_goal in (T, turn @ T)]
+    exact, turned = training_fit(module, pairs)
+    assert exact["rot_err_deg"] < 0.1 and exact["trans_err_mm"] < 0.1
+    assert turned["rot_err_deg"] == pytest.approx(90, abs=0.1) and turned["trans_err_mm"] < 0.1

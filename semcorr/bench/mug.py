@@ -10,7 +10,8 @@ simulation. Methods: ``semcorr`` (backbone features), ``semcorr-nosem`` (geometr
 the regions of interaction; ``taxpose``, the baseline as TAX-Pose works: geometry only, trained and tested
 on the whole objects (no region of interaction, no part matcher, no re-estimation); ``taxpose-roi``: the
 TAX-Pose model inside our region-of-interaction pipeline; ``semcorr-whole``: our model, geometry only, on
-the whole objects like ``taxpose``.
+the whole objects like ``taxpose``; ``semcorr-whole-sem``: the same with the backbone's features (the
+semantic ablation without the region of interaction and the part matcher).
 
 Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
 seed<s>.json`` and skipped on the next run when its config matches. Demonstrations, scenes and features are
@@ -67,6 +68,8 @@ METHODS: dict[str, Method] = {
     "taxpose": Method("taxpose", False, "TAX-Pose (whole objects)", whole_objects=True),
     "taxpose-roi": Method("taxpose", False, "TAX-Pose model on our regions of interaction"),
     "semcorr-whole": Method("semcorr", False, "Our model, geometry only, on the whole objects", whole_objects=True),
+    "semcorr-whole-sem": Method("semcorr", True, "Our model with semantic features, on the whole objects",
+                                whole_objects=True),
 }
 
 #: success rates (fraction) reported in the paper, per task/setting → method → shots ("" = shots not stated)
@@ -363,6 +366,9 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         import wandb
 
         wandb.finish()  # the next fit gets its own offline run in its own folder
+    train_fit = trained.get("train_fit") if trained is not None else None
+    if train_fit is None:  # a fresh fit, or a record written before the fit was measured
+        train_fit = training_fit(module, [ws.pair(i, m.features, m.objects) for i in chosen])
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
@@ -403,9 +409,21 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         **({"train_handle_view_deg": [pose_diagnostics(ws.demo(i))["handle_view_deg"] for i in chosen]}
            if cfg.task == "mug-rack" else {}),
         "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
-        "details": details,
+        "details": details, "train_fit": train_fit,
         "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
     }
+
+
+def training_fit(module, pairs) -> list[dict[str, float]]:
+    """How well a trained ``CrossPoseModule`` fits its own training pairs as given (no augmentation, no
+    test-time yaws): :func:`pose_error` of its prediction on each pair against the demonstrated motion.
+    Errors near the test errors mean the model under-fits (too few steps for the pairs or for the
+    augmentation), not that it fails to transfer."""
+    fit = []
+    for pair in pairs:
+        T = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, up=pair.up, yaws=1)
+        fit.append(pose_error(T, pair.T_goal_from_start, pair.points_a))
+    return fit
 
 
 def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -> dict[str, float]:
@@ -461,11 +479,15 @@ def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Failure analysis over the per-prediction ``details`` of ``runs`` (one method and shot count, all
     seeds). Mug-Pour: median mouth offset (mm) and absolute tilt error (deg), mean balls left in A and
     spilled, collisions. Mug-Rack: outcome counts, and the success rate on test scenes that see the handle
-    within :data:`NEAR_VIEW_DEG` of a training demonstration's view (``near``) or not (``far``)."""
+    within :data:`NEAR_VIEW_DEG` of a training demonstration's view (``near``) or not (``far``). Both: the
+    median pose error of the models on their own training pairs (:func:`training_fit`)."""
     details = [d for r in runs for d in r.get("details", [])]
     if not details:
         return {}
     out: dict[str, Any] = {"predictions": len(details), "collisions": sum(bool(d.get("collision")) for d in details)}
+    fit = [f for r in runs for f in r.get("train_fit") or []]  # absent from records of earlier versions
+    for key in ("rot_err_deg", "trans_err_mm"):
+        out[f"train_fit_median_{key}"] = round(float(np.median([f[key] for f in fit])), 1) if fit else None
     if task == "mug-pour":
         for key, name in (("mouth_offset_mm", "median_mouth_offset_mm"), ("tilt_err_deg", "median_abs_tilt_err_deg")):
             vals = [abs(d[key]) for d in details if key in d]
@@ -535,22 +557,33 @@ def _diagnostics_lines(cfg: BenchConfig, results: dict[str, Any]) -> list[str]:
     if not rows:
         return []
     pct = lambda v: "–" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+
+    def fit(d: dict[str, Any]) -> str:
+        rot, trans = d.get("train_fit_median_rot_err_deg"), d.get("train_fit_median_trans_err_mm")
+        return "–" if rot is None else f"{rot}° / {trans} mm"
+
+    fit_note = ("The last column is the models' median error on their own training pairs (no augmentation, no "
+                "yaws): near the test errors, the model under-fits rather than fails to transfer.")
     if cfg.task == "mug-pour":
         lines = ["Where the balls go (all seeds; the mouth's horizontal offset and the tilt error against the oracle "
-                 "pose, medians):", "", "| method | shots | mouth offset | tilt error | left in A | spilled | collisions |",
-                 "|---|---|---|---|---|---|---|"]
+                 "pose, medians). " + fit_note, "",
+                 "| method | shots | mouth offset | tilt error | left in A | spilled | collisions | "
+                 "fit on training pairs |",
+                 "|---|---|---|---|---|---|---|---|"]
         for m, k, d in rows:
             lines.append(f"| `{m}` | {k} | {d['median_mouth_offset_mm']} mm | {d['median_abs_tilt_err_deg']}° | "
-                         f"{pct(d['mean_left_in_a'])} | {pct(d['mean_spilled'])} | {d['collisions']}/{d['predictions']} |")
+                         f"{pct(d['mean_left_in_a'])} | {pct(d['mean_spilled'])} | "
+                         f"{d['collisions']}/{d['predictions']} | {fit(d)} |")
     else:
         lines = [f"Where the mugs go (all seeds), and success split by whether the test scene sees the handle within "
-                 f"{NEAR_VIEW_DEG:.0f}° of a demonstration's view (handle_view_deg):", "",
-                 "| method | shots | on rack | touches table | collisions | success, near view | success, far view |",
-                 "|---|---|---|---|---|---|---|"]
+                 f"{NEAR_VIEW_DEG:.0f}° of a demonstration's view (handle_view_deg). " + fit_note, "",
+                 "| method | shots | on rack | touches table | collisions | success, near view | success, far view | "
+                 "fit on training pairs |",
+                 "|---|---|---|---|---|---|---|---|"]
         for m, k, d in rows:
             lines.append(f"| `{m}` | {k} | {d['on_rack']}/{d['predictions']} | {d['touches_table']}/{d['predictions']} | "
                          f"{d['collisions']}/{d['predictions']} | {pct(d['success_near_view'])} (n={d['n_near_view']}) | "
-                         f"{pct(d['success_far_view'])} (n={d['n_far_view']}) |")
+                         f"{pct(d['success_far_view'])} (n={d['n_far_view']}) | {fit(d)} |")
     return [*lines, ""]
 
 
