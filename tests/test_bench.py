@@ -241,3 +241,24 @@ def test_training_fit_is_the_pose_error_on_the_pairs_as_given():
     exact, turned = training_fit(module, pairs)
     assert exact["rot_err_deg"] < 0.1 and exact["trans_err_mm"] < 0.1
     assert turned["rot_err_deg"] == pytest.approx(90, abs=0.1) and turned["trans_err_mm"] < 0.1
+
+
+def test_test_objects_training_gives_new_scenes_of_the_training_pairs(tmp_path):
+    """``--test-objects training``: the test pool is the training family's pairs, scenes at new seeds (so
+    new poses and views), a key of its own (the checkpoints are shared, the records are not)."""
+    from semcorr.bench.mug import BenchConfig, Workspace, _parse
+
+    novel, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path)])
+    same, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--test-objects", "training"])
+    assert (novel.test_objects, same.test_objects) == ("novel", "training")
+    assert novel.train_key("semcorr-whole") == same.train_key("semcorr-whole")
+    assert {k: v for k, v in same.run_key("semcorr-whole").items() if k != "test_objects"} == novel.run_key("semcorr-whole")
+    ws = Workspace(same, tmp_path / "ws")
+    assert [(a.name, b.name) for a, b in ws.test_pool] == [(a.name, b.name) for a, b in ws.train_pool]
+    assert all("train" in a.name for a, _ in ws.test_pool)
+    scene, demo = ws.scene(0), ws.demo(0)
+    assert "mug_train" in scene.name and scene.name != demo.name
+    assert not np.allclose(scene.frame.depth, demo.frames[0].depth)  # a new pose and view of the same pair
+    assert all("test" in a.name for a, _ in Workspace(novel, tmp_path / "ws2").test_pool)
+    with pytest.raises(ValueError, match="test_objects must be one of"):
+        BenchConfig(task="mug-rack", test_objects="train")

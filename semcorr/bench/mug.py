@@ -119,6 +119,9 @@ PROFILES: dict[str, Profile] = {
 }
 
 
+TEST_OBJECTS = ("novel", "training")
+
+
 @dataclass
 class BenchConfig:
     task: str  # "mug-pour" or "mug-rack"
@@ -142,6 +145,14 @@ class BenchConfig:
     #: Mug-Rack: where the rack stands in every scene (``semcorr.sim.DemoConfig.rack_placement``)
     rack_placement: str = "fixed"
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
+    #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
+    #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
+    #: generalise across views apart from a failure to transfer to new objects
+    test_objects: str = "novel"
+
+    def __post_init__(self) -> None:
+        if self.test_objects not in TEST_OBJECTS:
+            raise ValueError(f"BenchConfig: test_objects must be one of {TEST_OBJECTS}, got {self.test_objects!r}")
 
     def region_source(self, method: str) -> str:
         """Where ``method``'s test regions come from: ``"whole"`` for a whole-object method, else
@@ -164,6 +175,7 @@ class BenchConfig:
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
             **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
+            **({"test_objects": self.test_objects} if self.test_objects != "novel" else {}),
         }
 
     def train_key(self, method: str) -> dict[str, Any]:
@@ -218,7 +230,7 @@ class Workspace:
         self.roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
         self.tracker = create_tracker(cfg.tracker)
         self.train_pool = self._pool("train")[: cfg.profile.n_train_pairs]
-        self.test_pool = self._pool("test")[: cfg.profile.n_test_pairs]
+        self.test_pool = self._pool("test" if cfg.test_objects == "novel" else "train")[: cfg.profile.n_test_pairs]
 
     def _pool(self, family: str) -> list[tuple[Any, Any]]:
         from semcorr.sim import generate_mugs, generate_rack
@@ -609,6 +621,14 @@ def _rack_text(cfg: BenchConfig) -> str:
     return f" Racks: {p.n_racks}, {pegs}, standing {where}."
 
 
+def _test_objects_text(cfg: BenchConfig) -> str:
+    """The test scenes' objects in words (empty for the benchmark's novel test family)."""
+    if cfg.test_objects == "novel":
+        return ""
+    return (" **Test objects: the training family** (new scenes of the training pairs, seeds 1000 + j), not the"
+            " novel test family.")
+
+
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
     import matplotlib
@@ -622,7 +642,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
              f"test-time yaws: {cfg.yaws}; "
-             f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
@@ -760,7 +780,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
-        "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
+        "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
@@ -818,6 +838,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="racks 0..N-1 in the pool (default: the profile's, 1 for cpu)")
         parser.add_argument("--rack-pegs", type=int, default=None, metavar="K",
                             help="pegs per rack (default: the profile's, 1 for cpu; 0 = 1–3 drawn per rack)")
+    parser.add_argument("--test-objects", choices=TEST_OBJECTS, default="novel",
+                        help="novel: the test family's pairs (the benchmark, default); training: the training "
+                             "family's pairs in new scenes (new poses and views), to tell a failure across views "
+                             "apart from one on new objects")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
     ns = parser.parse_args(argv)
@@ -864,7 +888,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, jobs=ns.jobs, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
+                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
     return cfg, Path(ns.out)
 
 
