@@ -119,7 +119,8 @@ PROFILES: dict[str, Profile] = {
 }
 
 
-TEST_OBJECTS = ("novel", "training")
+#: ``BenchConfig.test_objects`` → the asset family its test pool is drawn from
+TEST_OBJECTS = {"novel": "test", "training": "train"}
 
 
 @dataclass
@@ -152,7 +153,7 @@ class BenchConfig:
 
     def __post_init__(self) -> None:
         if self.test_objects not in TEST_OBJECTS:
-            raise ValueError(f"BenchConfig: test_objects must be one of {TEST_OBJECTS}, got {self.test_objects!r}")
+            raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)}, got {self.test_objects!r}")
 
     def region_source(self, method: str) -> str:
         """Where ``method``'s test regions come from: ``"whole"`` for a whole-object method, else
@@ -230,7 +231,7 @@ class Workspace:
         self.roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
         self.tracker = create_tracker(cfg.tracker)
         self.train_pool = self._pool("train")[: cfg.profile.n_train_pairs]
-        self.test_pool = self._pool("test" if cfg.test_objects == "novel" else "train")[: cfg.profile.n_test_pairs]
+        self.test_pool = self._pool(TEST_OBJECTS[cfg.test_objects])[: cfg.profile.n_test_pairs]
 
     def _pool(self, family: str) -> list[tuple[Any, Any]]:
         from semcorr.sim import generate_mugs, generate_rack
@@ -838,7 +839,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="racks 0..N-1 in the pool (default: the profile's, 1 for cpu)")
         parser.add_argument("--rack-pegs", type=int, default=None, metavar="K",
                             help="pegs per rack (default: the profile's, 1 for cpu; 0 = 1–3 drawn per rack)")
-    parser.add_argument("--test-objects", choices=TEST_OBJECTS, default="novel",
+    parser.add_argument("--test-objects", choices=tuple(TEST_OBJECTS), default="novel",
                         help="novel: the test family's pairs (the benchmark, default); training: the training "
                              "family's pairs in new scenes (new poses and views), to tell a failure across views "
                              "apart from one on new objects")
