@@ -21,6 +21,7 @@ data:
   steps: 1000               # paper
   rotation: arbitrary
   view_augment: 0.5         # back-face culling from a random second view (one demo view → other sides)
+  scale_augment: 0.0        # > 0: scale the whole scene by 1/(1+A)–(1+A) (exact for a uniform scale); 0 = off
 trainer:
   accelerator: auto
   devices: 1

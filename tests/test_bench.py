@@ -164,7 +164,8 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
 
 
 def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
-    for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"], ["--yaws", "0"]):
+    for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"], ["--yaws", "0"],
+                 ["--scale-augment", "-0.2"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err
     assert main(["bench", "mug-pour", "--profile", "smoke", "--part-matcher", "registraton", "--out",
@@ -172,6 +173,20 @@ def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "unknown part matcher 'registraton'" in err and "Did you mean: registration" in err
     assert not (tmp_path / "results.json").exists()
+
+
+def test_scale_augment_is_a_training_setting_absent_when_off(tmp_path):
+    """``--scale-augment A`` retrains (it joins the train key, so no earlier checkpoint is reused) and is named
+    in the report; off, the keys are those of a run without the option, so earlier records stay valid."""
+    from semcorr.bench.mug import _parse
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    off, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0"])
+    on, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0.25"])
+    assert plain.train_key("semcorr-whole") == off.train_key("semcorr-whole")
+    assert "scale_augment" not in plain.train_key("semcorr-whole")
+    assert on.train_key("semcorr-whole") == {**plain.train_key("semcorr-whole"), "scale_augment": 0.25}
+    assert on.profile.scale_augment == 0.25 and plain.profile.scale_augment == 0.0
 
 
 @pytest.mark.slow

@@ -118,6 +118,41 @@ def test_augmentation_keeps_the_interaction(rotation, scene_rotation):
     assert not torch.allclose(v1["T_goal_from_start"], batch["T_goal_from_start"][: len(v1["T_goal_from_start"])])
 
 
+def test_scale_augmentation_scales_the_whole_interaction():
+    """scale_augment=0.5: each sample is the pair re-posed and scaled by one factor in [1/1.5, 1.5] about B's
+    centroid; the goal stays a rigid motion that puts A where it was relative to B, at that scale. Off (0),
+    the samples are exactly those of a dataset without the option."""
+    from semcorr.model.data import CrossPoseDataset
+
+    pair = make_synthetic_pair(seed=6, feature_dim=4, n_points=40)
+    up = np.array([0, -1.0, 0])
+    goal_orig = pair.points_a.astype(np.float64) @ pair.T_goal_from_start[:3, :3].T + pair.T_goal_from_start[:3, 3]
+    ds = CrossPoseDataset([pair], 16, 64, "upright", seed=2, up_axis=up, scale_augment=0.5)
+    scales = []
+    for i in range(16):
+        x = ds[i]
+        ia, ib = x["index_a"].numpy(), x["index_b"].numpy()
+        T = x["T_goal_from_start"].double()
+        R = T[:3, :3].numpy()
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
+        assert np.linalg.det(R) > 0
+        goal = transform_points(T[None], x["points_a"].double()[None])[0].numpy()
+        d_new = np.linalg.norm(goal[:, None] - x["points_b"].double().numpy()[None], axis=-1)
+        d_old = np.linalg.norm(goal_orig[ia][:, None] - pair.points_b[ib].astype(np.float64)[None], axis=-1)
+        s = float(np.median(d_new / d_old))
+        np.testing.assert_allclose(d_new, s * d_old, rtol=1e-4, atol=1e-6)
+        scales.append(s)
+    assert 1 / 1.5 - 1e-6 <= min(scales) and max(scales) <= 1.5 + 1e-6
+    assert min(scales) < 0.9 and max(scales) > 1.1  # the factor varies between samples
+    plain = CrossPoseDataset([pair], 4, 64, "upright", seed=2, up_axis=up)
+    off = CrossPoseDataset([pair], 4, 64, "upright", seed=2, up_axis=up, scale_augment=0.0)
+    for i in range(4):
+        torch.testing.assert_close(plain[i]["points_a"], off[i]["points_a"])
+        torch.testing.assert_close(plain[i]["T_goal_from_start"], off[i]["T_goal_from_start"])
+    with pytest.raises(ValueError, match="scale_augment must be in"):
+        CrossPoseDataset([pair], 1, 8, "upright", 0, up, scale_augment=-0.1)
+
+
 def _hemisphere(n: int, rng) -> np.ndarray:
     """(n, 3) points on the camera-facing half (z < 0.5) of a unit-radius sphere centred at z = 1 m."""
     v = rng.normal(size=(4 * n, 3))

@@ -101,6 +101,8 @@ class Profile:
     lr: float = 1e-4
     #: training-time view augmentation (CrossPoseDataset.view_augment)
     view_augment: float = DEFAULT_VIEW_AUGMENT
+    #: training-time scale augmentation of the whole scene (CrossPoseDataset.scale_augment; 0 = off)
+    scale_augment: float = 0.0
     #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
     model_kwargs: dict = field(default_factory=lambda: {
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
@@ -194,6 +196,7 @@ class BenchConfig:
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, **self.rack_key(),
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
+            **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
         }
 
     def rack_key(self) -> dict[str, Any]:
@@ -372,7 +375,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                             model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
-                            view_augment=p.view_augment, objects=m.objects)
+                            view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects)
         t_train = time.perf_counter()
         module, _ = fit_pairs(pairs, one, run_dir)
         t_train = time.perf_counter() - t_train
@@ -642,7 +645,8 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}; "
+             f"test-time yaws: {cfg.yaws}"
+             f"{f', scale augmentation: 1/{1 + cfg.profile.scale_augment:g}–{1 + cfg.profile.scale_augment:g}' if cfg.profile.scale_augment else ''}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -829,6 +833,9 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--view-augment", type=float, default=None, metavar="P",
                         help="probability of the training-time view augmentation per object (default: the "
                              f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
+    parser.add_argument("--scale-augment", type=float, default=None, metavar="A",
+                        help="training-time scale augmentation: the whole scene is scaled by a factor log-uniform "
+                             "in [1/(1+A), 1+A] (default: the profile's, 0 = off)")
     if task == "mug-rack":
         from semcorr.sim.demos import RACK_PLACEMENTS
 
@@ -877,6 +884,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if not 0.0 <= ns.view_augment <= 1.0:
             raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
         profile.view_augment = ns.view_augment
+    if ns.scale_augment is not None:
+        if not 0.0 <= ns.scale_augment <= 1.0:
+            raise ValueError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")
+        profile.scale_augment = ns.scale_augment
     if task == "mug-rack":
         if ns.racks is not None:
             if ns.racks < 1:

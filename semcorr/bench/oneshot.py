@@ -63,6 +63,8 @@ class OneShotConfig:
     feature_noise: float = 0.0
     #: probability of the training-time view (back-face) augmentation per object (see CrossPoseDataset)
     view_augment: float = DEFAULT_VIEW_AUGMENT
+    #: largest relative change of the whole scene's size in training (CrossPoseDataset.scale_augment; 0 = off)
+    scale_augment: float = 0.0
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
@@ -172,7 +174,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed,
                                rotation=cfg.setting, scene_rotation="upright",
                                feature_dropout=cfg.feature_dropout, feature_noise=cfg.feature_noise,
-                               view_augment=cfg.view_augment)
+                               view_augment=cfg.view_augment, scale_augment=cfg.scale_augment)
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,

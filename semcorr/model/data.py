@@ -190,6 +190,11 @@ class CrossPoseDataset(Dataset):
     elevation in ``view_elevation_deg`` (degrees), and the points whose normals face away are dropped
     (at least ``view_min_keep`` of them are kept, the most facing). A single demo view then stands in
     for the other sides a novel scene's camera sees of the same parts.
+
+    ``scale_augment``: the whole scene (both objects and the goal) is also scaled about B's centroid by a
+    factor ``s`` log-uniform in ``[1 / (1 + scale_augment), 1 + scale_augment]`` (0 = off, the default). A
+    uniform scale keeps the interaction exact (the goal's rotation is unchanged, its translation scales),
+    so one demonstration also stands for the same interaction between larger or smaller objects.
     Returns a dict of float32 tensors ``points_a`` (N, 3), ``feats_a`` (N, C), ``points_b``, ``feats_b``,
     ``T_goal_from_start`` (4, 4), ``up`` (3,), and int64 ``index_a``/``index_b``: which rows were drawn.
     """
@@ -209,7 +214,11 @@ class CrossPoseDataset(Dataset):
         view_augment: float = 0.0,
         view_elevation_deg: tuple[float, float] = (25.0, 65.0),
         view_min_keep: float = 0.3,
+        scale_augment: float = 0.0,
     ) -> None:
+        if not 0.0 <= scale_augment <= 1.0:
+            raise ValueError(f"CrossPoseDataset: scale_augment must be in [0, 1] (the largest relative change of "
+                             f"size, e.g. 0.2 for 1/1.2–1.2), got {scale_augment}")
         if not 0.0 <= view_augment <= 1.0:
             raise ValueError(f"CrossPoseDataset: view_augment must be in [0, 1], got {view_augment}")
         if not 0.0 < view_min_keep <= 1.0:
@@ -231,7 +240,7 @@ class CrossPoseDataset(Dataset):
         self.translation_std, self.scene_rotation = translation_std, scene_rotation
         self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
         self.view_augment, self.view_elevation_deg = view_augment, (float(lo), float(hi))
-        self.view_min_keep = view_min_keep
+        self.view_min_keep, self.scale_augment = view_min_keep, scale_augment
         self._normals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _pair_normals(self, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -282,6 +291,12 @@ class CrossPoseDataset(Dataset):
         G_s = _about(R_s, pb.mean(0), rng.normal(0, self.translation_std, 3))
         pa, pb = transform_points(G_s, pa), transform_points(G_s, pb)
         T = G_s @ T @ np.linalg.inv(G_s)
+        if self.scale_augment > 0:  # drawn only when on: the samples of earlier runs stay the same
+            s = np.exp(rng.uniform(-1.0, 1.0) * np.log1p(self.scale_augment))
+            S = np.diag([s, s, s, 1.0])
+            S[:3, 3] = (1.0 - s) * pb.mean(0)
+            pa, pb = transform_points(S, pa), transform_points(S, pb)
+            T = S @ T @ np.linalg.inv(S)  # rotation unchanged, translation scaled: still rigid
         drop = self.feature_dropout > 0 and rng.random() < self.feature_dropout
         return {
             "points_a": torch.from_numpy(pa.astype(np.float32)),
@@ -324,6 +339,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         feature_dropout: float = 0.0,
         feature_noise: float = 0.0,
         view_augment: float = 0.0,
+        scale_augment: float = 0.0,
         num_workers: int = 0,
     ) -> None:
         super().__init__()
@@ -346,7 +362,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         self.up_axis = axis / np.linalg.norm(axis)
         self.translation_std, self.scene_rotation, self.num_workers = translation_std, scene_rotation, num_workers
         self.feature_dropout, self.feature_noise = feature_dropout, feature_noise
-        self.view_augment = view_augment
+        self.view_augment, self.scale_augment = view_augment, scale_augment
         self._extra: list[TrainingPair] = []
         self._pairs: list[TrainingPair] | None = None
         self.train_set: CrossPoseDataset | None = None
@@ -392,7 +408,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         common = dict(num_points=self.num_points, rotation=self.rotation, up_axis=self.up_axis,
                       translation_std=self.translation_std, scene_rotation=self.scene_rotation)
         train_only = dict(feature_dropout=self.feature_dropout, feature_noise=self.feature_noise,
-                          view_augment=self.view_augment)
+                          view_augment=self.view_augment, scale_augment=self.scale_augment)
         self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common, **train_only)
         # validation draws use a different seed stream than training: held-out transforms
         self.val_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 10_000_019, **common)
