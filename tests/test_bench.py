@@ -88,6 +88,13 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert len(fit) == 1 and 0 <= fit[0]["rot_err_deg"] <= 180 and fit[0]["trans_err_mm"] >= 0
     assert results["diagnostics"]["taxpose"]["1"]["train_fit_median_rot_err_deg"] == round(fit[0]["rot_err_deg"], 1)
     assert "| fit on training pairs |" in md and f"{round(fit[0]['rot_err_deg'], 1)}° / " in md
+    # and, for pouring, where it puts the mouth on those pairs when predicting as on the test pairs
+    pour_fit = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())["train_pour_fit"]
+    assert pour_fit["yaws"] == results["yaws"] and len(pour_fit["pairs"]) == 1
+    mouth = pour_fit["pairs"][0]["mouth_offset_mm"]
+    assert mouth >= 0 and -180 <= pour_fit["pairs"][0]["tilt_err_deg"] <= 180
+    assert results["diagnostics"]["taxpose"]["1"]["train_median_mouth_offset_mm"] == round(mouth, 1)
+    assert "| mouth / tilt on training pairs |" in md and f"| {round(mouth, 1)} mm / " in md
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     pictures = list((out / "pictures").rglob("*.png"))
     assert pictures, "no prediction pictures written"
@@ -132,6 +139,7 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert results["runs"] == {"trained": 0, "checkpoints_reused": 2, "resumed": 0} and results["yaws"] == 4
     assert json.loads(run_file.read_text())["config"]["yaws"] == 4
+    assert json.loads(run_file.read_text())["train_pour_fit"]["yaws"] == 4  # measured again at the new yaws
     assert "test-time yaws: 4" in (out / "results.md").read_text()
     assert main([*args[:-6], "--methods", "semcorr,taxpose", "--yaws", "4", "--steps", "4", "--out", str(out)]) == 0
     assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 2, "checkpoints_reused": 0,

@@ -385,6 +385,10 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     train_fit = trained.get("train_fit") if trained is not None else None
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
         train_fit = training_fit(module, [ws.pair(i, m.features, m.objects) for i in chosen])
+    pour_fit = trained.get("train_pour_fit") if trained is not None else None
+    if cfg.task == "mug-pour" and (pour_fit is None or pour_fit.get("yaws") != cfg.yaws):
+        pour_fit = training_pour_fit(module, [ws.pair(i, m.features, m.objects) for i in chosen],
+                                     [ws.demo(i) for i in chosen], cfg.yaws)
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
@@ -426,6 +430,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
            if cfg.task == "mug-rack" else {}),
         "test_pairs": test, "per_pair": per_pair, "success": float(np.mean(per_pair)), "errors": errors,
         "details": details, "train_fit": train_fit,
+        **({"train_pour_fit": pour_fit} if pour_fit is not None else {}),
         "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
     }
 
@@ -440,6 +445,20 @@ def training_fit(module, pairs) -> list[dict[str, float]]:
         T = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, up=pair.up, yaws=1)
         fit.append(pose_error(T, pair.T_goal_from_start, pair.points_a))
     return fit
+
+
+def training_pour_fit(module, pairs, demos, yaws: int) -> dict[str, Any]:
+    """Where a trained ``CrossPoseModule`` puts the manipulator's mouth on its own Mug-Pour training pairs,
+    predicted as the test pairs are (``yaws`` test-time yaws; no refinement): ``{"yaws": yaws, "pairs": [{
+    "mouth_offset_mm", "tilt_err_deg"}, ...]}`` against the demonstrated (oracle) pose, one per pair of ``demos``.
+    Unlike :func:`training_fit`, the spin about the mug's own axis, which pouring does not feel, does not count.
+    """
+    fit = []
+    for pair, demo in zip(pairs, demos):
+        T = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, up=pair.up, yaws=yaws)
+        d = pose_diagnostics(demo, T)
+        fit.append({"mouth_offset_mm": d["mouth_offset_mm"], "tilt_err_deg": d["tilt_err_deg"]})
+    return {"yaws": int(yaws), "pairs": fit}
 
 
 def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -> dict[str, float]:
@@ -494,7 +513,8 @@ NEAR_VIEW_DEG = 45.0
 def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Failure analysis over the per-prediction ``details`` of ``runs`` (one method and shot count, all
     seeds). Mug-Pour: median mouth offset (mm) and absolute tilt error (deg), mean balls left in A and
-    spilled, collisions. Mug-Rack: outcome counts, and the success rate on test scenes that see the handle
+    spilled, collisions, and the first two on the models' own training pairs (:func:`training_pour_fit`).
+    Mug-Rack: outcome counts, and the success rate on test scenes that see the handle
     within :data:`NEAR_VIEW_DEG` of a training demonstration's view (``near``) or not (``far``). Both: the
     median pose error of the models on their own training pairs (:func:`training_fit`)."""
     details = [d for r in runs for d in r.get("details", [])]
@@ -505,9 +525,11 @@ def diagnostics(task: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
     for key in ("rot_err_deg", "trans_err_mm"):
         out[f"train_fit_median_{key}"] = round(float(np.median([f[key] for f in fit])), 1) if fit else None
     if task == "mug-pour":
+        pour_fit = [f for r in runs for f in (r.get("train_pour_fit") or {}).get("pairs", [])]
         for key, name in (("mouth_offset_mm", "median_mouth_offset_mm"), ("tilt_err_deg", "median_abs_tilt_err_deg")):
             vals = [abs(d[key]) for d in details if key in d]
             out[name] = round(float(np.median(vals)), 1) if vals else None
+            out[f"train_{name}"] = round(float(np.median([abs(f[key]) for f in pour_fit])), 1) if pour_fit else None
         for key in ("left_in_a", "spilled"):
             vals = [d[key] for d in details if key in d]
             out[f"mean_{key}"] = round(float(np.mean(vals)), 3) if vals else None
@@ -578,19 +600,27 @@ def _diagnostics_lines(cfg: BenchConfig, results: dict[str, Any]) -> list[str]:
         rot, trans = d.get("train_fit_median_rot_err_deg"), d.get("train_fit_median_trans_err_mm")
         return "–" if rot is None else f"{rot}° / {trans} mm"
 
-    fit_note = ("The last column is the models' median error on their own training pairs (no augmentation, no "
-                "yaws): near the test errors, the model under-fits rather than fails to transfer.")
     if cfg.task == "mug-pour":
-        lines = ["Where the balls go (all seeds; the mouth's horizontal offset and the tilt error against the oracle "
-                 "pose, medians). " + fit_note, "",
-                 "| method | shots | mouth offset | tilt error | left in A | spilled | collisions | "
+        def pour_fit(d: dict[str, Any]) -> str:
+            mouth, tilt = d.get("train_median_mouth_offset_mm"), d.get("train_median_abs_tilt_err_deg")
+            return "–" if mouth is None else f"{mouth} mm / {tilt}°"
+
+        lines = ["Where the balls go (all seeds; medians of the mouth's horizontal offset and of the tilt error "
+                 "against the oracle pose). \"Mouth / tilt on training pairs\": the same two medians on the models' "
+                 "own training pairs, predicted as the test pairs are (same yaws); when they are as large as on the "
+                 "test pairs, the model has under-fit its demonstrations. \"Fit on training pairs\": the whole "
+                 "pose on those pairs (no augmentation, no yaws); it also counts the spin about the mug's axis, "
+                 "which pouring does not feel.", "",
+                 "| method | shots | mouth offset | tilt error | mouth / tilt on training pairs | left in A | spilled | collisions | "
                  "fit on training pairs |",
-                 "|---|---|---|---|---|---|---|---|"]
+                 "|---|---|---|---|---|---|---|---|---|"]
         for m, k, d in rows:
             lines.append(f"| `{m}` | {k} | {d['median_mouth_offset_mm']} mm | {d['median_abs_tilt_err_deg']}° | "
-                         f"{pct(d['mean_left_in_a'])} | {pct(d['mean_spilled'])} | "
+                         f"{pour_fit(d)} | {pct(d['mean_left_in_a'])} | {pct(d['mean_spilled'])} | "
                          f"{d['collisions']}/{d['predictions']} | {fit(d)} |")
     else:
+        fit_note = ("The last column is the models' median error on their own training pairs (no augmentation, no "
+                    "yaws): near the test errors, the model under-fits rather than fails to transfer.")
         lines = [f"Where the mugs go (all seeds), and success split by whether the test scene sees the handle within "
                  f"{NEAR_VIEW_DEG:.0f}° of a demonstration's view (handle_view_deg). " + fit_note, "",
                  "| method | shots | on rack | touches table | collisions | success, near view | success, far view | "
