@@ -364,13 +364,17 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
+
+    def own_pairs():  # the training pairs (memoised by the Workspace; built only when needed)
+        return [ws.pair(i, m.features, m.objects) for i in chosen]
+
     if trained is not None:  # the training pairs are not built again: only their names are recorded
         from semcorr.model.module import CrossPoseModule
 
         module = CrossPoseModule.load_from_checkpoint(run_dir / "model.ckpt", map_location="cpu")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
     else:
-        pairs = [ws.pair(i, m.features, m.objects) for i in chosen]
+        pairs = own_pairs()
         pair_names = [pair.meta["source"] for pair in pairs]
         one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
@@ -384,11 +388,10 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         wandb.finish()  # the next fit gets its own offline run in its own folder
     train_fit = trained.get("train_fit") if trained is not None else None
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
-        train_fit = training_fit(module, [ws.pair(i, m.features, m.objects) for i in chosen])
+        train_fit = training_fit(module, own_pairs())
     pour_fit = trained.get("train_pour_fit") if trained is not None else None
     if cfg.task == "mug-pour" and (pour_fit is None or pour_fit.get("yaws") != cfg.yaws):
-        pour_fit = training_pour_fit(module, [ws.pair(i, m.features, m.objects) for i in chosen],
-                                     [ws.demo(i) for i in chosen], cfg.yaws)
+        pour_fit = training_pour_fit(module, own_pairs(), [ws.demo(i) for i in chosen], cfg.yaws)
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
@@ -663,6 +666,12 @@ def _test_objects_text(cfg: BenchConfig) -> str:
             " novel test family.")
 
 
+def _scale_text(cfg: BenchConfig) -> str:
+    """The training-time scale augmentation in words (empty when off)."""
+    a = cfg.profile.scale_augment
+    return f", scale augmentation: 1/{1 + a:g}–{1 + a:g}" if a else ""
+
+
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
     import matplotlib
@@ -675,8 +684,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}"
-             f"{f', scale augmentation: 1/{1 + cfg.profile.scale_augment:g}–{1 + cfg.profile.scale_augment:g}' if cfg.profile.scale_augment else ''}; "
+             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
