@@ -8,6 +8,7 @@ model:
   lambda_disp: 1.0          # eq 12
   lambda_corr: 1.0
   lambda_cons: 1.0
+  # model_kwargs: {normals_k: 16}  # our model only: each point's surface normal (16 neighbours) as an input too
 data:
   demos: []
   backbone: dinov2_vits14   # the offline default; --plugin NAME overrides

@@ -179,3 +179,37 @@ def consensus_transform(points: torch.Tensor, T: torch.Tensor, eps: float = EPS)
     matrices; ``K = 1`` returns that estimate (up to rounding)."""
     moved = transform_points(T, points.unsqueeze(0).expand(T.shape[0], *points.shape)).mean(dim=0)
     return weighted_procrustes(points, moved, eps=eps)
+
+
+def local_normals(points: torch.Tensor, k: int, pool: int | None = None, eps: float = 1e-12) -> torch.Tensor:
+    """(B, N, 3) unit surface normals of the clouds ``points`` (B, N, 3): per point, the direction of least
+    spread of its ``k`` nearest neighbours (``min(k, pool size)``), turned to point away from the cloud's
+    centroid (``n · (p - mean(P)) >= 0``), so the sign depends on the shape alone, not on a camera.
+
+    ``pool``: the neighbours are looked up among ``pool`` points of the cloud, evenly spaced in row order
+    (all of them when ``N <= pool`` or ``pool`` is None). The neighbourhood then spans the same area of the
+    object whether the cloud is a training sample of a few hundred points or a full camera cloud of
+    thousands. Rotation-equivariant and translation-invariant. A degenerate neighbourhood (all points equal)
+    gives an arbitrary unit vector, never NaN. Not differentiated: the result is detached."""
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"local_normals: points must be (B, N, 3), got {tuple(points.shape)}")
+    if k < 3:
+        raise ValueError(f"local_normals: k must be >= 3 neighbours to span a plane, got {k}")
+    if pool is not None and pool < k:
+        raise ValueError(f"local_normals: pool must hold at least the k = {k} neighbours, got {pool}")
+    with torch.no_grad():
+        p = points.detach()
+        ref = p
+        if pool is not None and p.shape[1] > pool:
+            rows = torch.linspace(0, p.shape[1] - 1, pool, device=p.device).round().long()
+            ref = p[:, rows]
+        k = min(k, ref.shape[1])
+        idx = torch.cdist(p, ref).topk(k, dim=-1, largest=False).indices  # (B, N, k) rows of ref
+        nb = torch.gather(ref.unsqueeze(1).expand(-1, p.shape[1], -1, -1), 2, idx.unsqueeze(-1).expand(-1, -1, -1, 3))
+        d = nb - nb.mean(dim=2, keepdim=True)  # (B, N, k, 3)
+        cov = d.transpose(-1, -2) @ d / k + eps * torch.eye(3, dtype=p.dtype, device=p.device)
+        n = torch.linalg.eigh(cov.double())[1][..., 0].to(p.dtype)  # eigenvalues ascending: least spread
+        n = n / n.norm(dim=-1, keepdim=True).clamp_min(EPS)
+        out = (p - p.mean(dim=1, keepdim=True)) * n
+        sign = torch.where(out.sum(-1, keepdim=True) < 0, -1.0, 1.0).to(p.dtype)
+        return n * sign

@@ -173,7 +173,7 @@ def test_parallel_jobs_write_the_same_runs(tmp_path):
 
 def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
     for flag in (["--jobs", "0"], ["--reestimate", "-1"], ["--view-augment", "1.5"], ["--yaws", "0"],
-                 ["--scale-augment", "-0.2"]):
+                 ["--scale-augment", "-0.2"], ["--normals", "2"]):
         assert main(["bench", "mug-pour", "--profile", "smoke", *flag, "--out", str(tmp_path)]) == 2
         assert flag[0] in capsys.readouterr().err
     assert main(["bench", "mug-pour", "--profile", "smoke", "--part-matcher", "registraton", "--out",
@@ -195,6 +195,23 @@ def test_scale_augment_is_a_training_setting_absent_when_off(tmp_path):
     assert "scale_augment" not in plain.train_key("semcorr-whole")
     assert on.train_key("semcorr-whole") == {**plain.train_key("semcorr-whole"), "scale_augment": 0.25}
     assert on.profile.scale_augment == 0.25 and plain.profile.scale_augment == 0.0
+
+
+def test_normals_is_a_setting_of_our_model_only(tmp_path):
+    """``--normals K`` gives our model's embedder normal inputs: it retrains the methods of our model (their
+    model kwargs change), leaves TAX-Pose's key alone, and is named in the report; 0 is the run without it."""
+    from semcorr.bench.mug import _normals_text, _parse
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    off, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "0"])
+    on, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "12"])
+    for method in ("semcorr-whole", "semcorr", "taxpose"):
+        assert plain.train_key(method) == off.train_key(method)
+    assert on.train_key("taxpose") == plain.train_key("taxpose")
+    assert on.train_key("semcorr-whole")["model_kwargs"] == {**plain.train_key("semcorr-whole")["model_kwargs"],
+                                                             "normals_k": 12}
+    assert _normals_text(plain) == "" and "12 neighbours" in _normals_text(on)
+    assert "normals_k" not in _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
 
 
 @pytest.mark.slow

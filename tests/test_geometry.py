@@ -205,3 +205,57 @@ def test_consensus_transform_averages_where_the_estimates_put_the_points():
     def cost(X):
         return sum(((geo.transform_points(X, P) - geo.transform_points(E, P)) ** 2).sum() for E in spread)
     assert cost(C) <= min(cost(E) for E in spread) + 1e-9
+
+
+def _sphere(n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    p = torch.randn(1, n, 3, generator=g, dtype=torch.float64)
+    return p / p.norm(dim=-1, keepdim=True) * 0.04
+
+
+def test_local_normals_of_a_sphere_and_a_cylinder_point_outwards():
+    p = _sphere(400, 0)
+    n = geo.local_normals(p, 16)
+    radial = p / p.norm(dim=-1, keepdim=True)
+    assert (n * radial).sum(-1).min() > 0.95
+    torch.testing.assert_close(n.norm(dim=-1), torch.ones(1, 400, dtype=torch.float64))
+    g = torch.Generator().manual_seed(1)
+    a, z = torch.rand(1, 500, generator=g) * 2 * torch.pi, torch.rand(1, 500, generator=g) * 0.1
+    cyl = torch.stack([0.04 * a.cos(), 0.04 * a.sin(), z], dim=-1).double()
+    n = geo.local_normals(cyl, 12)
+    assert n[..., 2].abs().max() < 0.2  # perpendicular to the axis
+    assert (n[..., :2] * cyl[..., :2] / 0.04).sum(-1).min() > 0.9  # and outwards
+
+
+def test_local_normals_turn_with_the_cloud_and_ignore_translation():
+    g = torch.Generator().manual_seed(3)
+    p = _sphere(300, 2) * torch.tensor([1.0, 0.6, 0.3], dtype=torch.float64)  # an ellipsoid: no symmetry to hide errors
+    R = torch.as_tensor(Rotation.random(random_state=4).as_matrix())
+    t = torch.randn(1, 1, 3, generator=g, dtype=torch.float64)
+    n = geo.local_normals(p, 10)
+    torch.testing.assert_close(geo.local_normals(p @ R.T + t, 10), n @ R.T, atol=1e-6, rtol=0)
+    # k larger than the cloud uses every point; a sign flip of the cloud flips the normals
+    assert geo.local_normals(p[:, :5], 50).shape == (1, 5, 3)
+    torch.testing.assert_close(geo.local_normals(-p, 10), -n, atol=1e-6, rtol=0)
+
+
+def test_local_normals_degenerate_and_bad_inputs():
+    n = geo.local_normals(torch.zeros(2, 6, 3), 4)
+    assert torch.isfinite(n).all() and torch.allclose(n.norm(dim=-1), torch.ones(2, 6))
+    p = _sphere(20, 5).float().requires_grad_(True)
+    assert not geo.local_normals(p, 5).requires_grad
+    with pytest.raises(ValueError, match="k must be >= 3"):
+        geo.local_normals(p, 2)
+    with pytest.raises(ValueError, match=r"\(B, N, 3\)"):
+        geo.local_normals(torch.zeros(6, 3), 4)
+
+
+def test_local_normals_pool_keeps_the_neighbourhood_size_of_a_sparse_sample():
+    """With ``pool`` the normals of a dense cloud are those of its evenly spaced ``pool`` points: at the pool's
+    own rows they equal the normals computed on the pool alone."""
+    p = _sphere(3000, 6) * torch.tensor([1.0, 0.7, 0.5], dtype=torch.float64)
+    rows = torch.linspace(0, 2999, 256).round().long()
+    torch.testing.assert_close(geo.local_normals(p, 16, pool=256)[:, rows], geo.local_normals(p[:, rows], 16))
+    torch.testing.assert_close(geo.local_normals(p[:, :200], 16, pool=256), geo.local_normals(p[:, :200], 16))
+    with pytest.raises(ValueError, match="pool must hold"):
+        geo.local_normals(p, 16, pool=8)

@@ -141,3 +141,32 @@ def test_taxpose_translation_equivariance():
     shift = random_se3(1, generator=g, dtype=torch.float64)[:, :3, 3]
     T2 = model(pa + shift[:, None], f, pb + shift[:, None], f).T_pred
     torch.testing.assert_close(T2, translation_transform(shift) @ T @ translation_transform(-shift), atol=1e-9, rtol=0)
+
+
+def test_semcorr_local_normals_option():
+    """``normals_k`` widens the embedder's input by the 3 normal components, survives the config round trip,
+    keeps translation equivariance, and changes the prediction (the normals reach the network)."""
+    torch.manual_seed(0)
+    model = create_model("semcorr", feature_dim=4, emb_dim=32, ff_dim=64, normals_k=8).double().eval()
+    assert model.embed_a[0].in_features == 4 + 6 and model.config()["normals_k"] == 8
+    rebuilt = create_model("semcorr", **model.config()).double().eval()
+    rebuilt.load_state_dict(model.state_dict())
+    g = torch.Generator().manual_seed(2)
+    pa = torch.randn(2, 25, 3, generator=g, dtype=torch.float64) * 0.05
+    pb = torch.randn(2, 20, 3, generator=g, dtype=torch.float64) * 0.05
+    fa = torch.randn(2, 25, 4, generator=g, dtype=torch.float64)
+    fb = torch.randn(2, 20, 4, generator=g, dtype=torch.float64)
+    T = model(pa, fa, pb, fb).T_pred
+    torch.testing.assert_close(rebuilt(pa, fa, pb, fb).T_pred, T)
+    t_a, t_b = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64), torch.tensor([-0.1, 0.7, 0.2], dtype=torch.float64)
+    T_moved = model(pa + t_a, fa, pb + t_b, fb).T_pred
+    torch.testing.assert_close(T_moved, translation_transform(t_b.expand(2, 3)) @ T @ translation_transform(-t_a.expand(2, 3)),
+                               atol=1e-9, rtol=0)
+    # the same weights with the normal inputs' columns zeroed predict differently
+    off = create_model("semcorr", **model.config()).double().eval()
+    off.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        off.embed_a[0].weight[:, -3:] = 0.0
+    assert (off(pa, fa, pb, fb).T_pred - T).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="normals_k"):
+        create_model("semcorr", feature_dim=0, emb_dim=32, ff_dim=64, normals_k=2)

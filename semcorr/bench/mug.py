@@ -672,6 +672,12 @@ def _scale_text(cfg: BenchConfig) -> str:
     return f", scale augmentation: 1/{1 + a:g}–{1 + a:g}" if a else ""
 
 
+def _normals_text(cfg: BenchConfig) -> str:
+    """Our model's normal inputs in words (empty when off)."""
+    k = cfg.profile.model_kwargs.get("semcorr", {}).get("normals_k", 0)
+    return f", our model's inputs: points and normals ({k} neighbours)" if k else ""
+
+
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
     import matplotlib
@@ -684,7 +690,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -871,6 +877,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--view-augment", type=float, default=None, metavar="P",
                         help="probability of the training-time view augmentation per object (default: the "
                              f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
+    parser.add_argument("--normals", type=int, default=None, metavar="K",
+                        help="give our model's point-wise embedder each point's surface normal from its K nearest "
+                             "neighbours as well (SemCorrModel normals_k; default: the profile's, 0 = off, the "
+                             "paper's inputs); TAX-Pose's DGCNN sees neighbourhoods already")
     parser.add_argument("--scale-augment", type=float, default=None, metavar="A",
                         help="training-time scale augmentation: the whole scene is scaled by a factor log-uniform "
                              "in [1/(1+A), 1+A] (default: the profile's, 0 = off)")
@@ -922,6 +932,13 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if not 0.0 <= ns.view_augment <= 1.0:
             raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
         profile.view_augment = ns.view_augment
+    if ns.normals is not None:
+        if ns.normals != 0 and ns.normals < 3:
+            raise ValueError(f"--normals must be 0 (off) or >= 3 neighbours, got {ns.normals}")
+        ours = profile.model_kwargs.setdefault("semcorr", {})
+        ours.pop("normals_k", None)
+        if ns.normals:  # absent when off: the model's key, and so every earlier record, stays the same
+            ours["normals_k"] = ns.normals
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
             raise ValueError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")

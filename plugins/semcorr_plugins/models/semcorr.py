@@ -1,10 +1,11 @@
 """The semantic cross-pose model of the paper (section IV-B, IV-D).
 
 Per object, point-feature vectors ``X = [F, P - mean(P)]`` go through a point-wise embedder ``g_ε`` (no
-neighbourhood information); two symmetric streams (A→B and B→A) each run a "pointer" transformer (one
-encoder and one decoder layer) whose last cross-attention softmax ``W`` gives soft correspondences
-``V^A = W P^B`` (eq 4–5), corrected by a residual head ``δ^A = g_R(ψ^A)`` (eq 6); one weighted SVD over
-both directions stacked gives the transform (eq 7–8). The model is translation-equivariant.
+neighbourhood information, as in the paper; ``normals_k`` adds each point's surface normal); two symmetric
+streams (A→B and B→A) each run a "pointer" transformer (one encoder and one decoder layer) whose last
+cross-attention softmax ``W`` gives soft correspondences ``V^A = W P^B`` (eq 4–5), corrected by a residual
+head ``δ^A = g_R(ψ^A)`` (eq 6); one weighted SVD over both directions stacked gives the transform (eq 7–8).
+The model is translation-equivariant.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import torch
 from torch import nn
 
 from semcorr.contracts.model import CrossPoseModel, CrossPoseOutput
-from semcorr.geometry import weighted_procrustes
+from semcorr.geometry import local_normals, weighted_procrustes
 
 
 def mlp(dims: list[int], final_activation: bool = False) -> nn.Sequential:
@@ -97,7 +98,13 @@ class SemCorrModel(CrossPoseModel):
     embedding channel over the object's points (per sample). Point-wise embeddings of one object region
     share a large common component (nearby points, similar descriptors), which leaves the pointers'
     attention uniform at initialisation and training stuck with all virtual points at the centroid; the
-    paper does not say how it avoided this (DCP/TAX-Pose embedders use BatchNorm).
+    paper does not say how it avoided this (DCP/TAX-Pose embedders use BatchNorm). ``normals_k``: when > 0,
+    each point's input also gets its unit surface normal from its ``normals_k`` nearest neighbours
+    (:func:`~semcorr.geometry.local_normals`, pointing away from the object's centroid), so the point-wise
+    embedder sees the local shape; 0 (the default) is the paper's ``[F, P - mean(P)]``. ``normals_pool``: the
+    neighbours come from that many evenly spaced points of the cloud, so training samples (``num_points``) and
+    full test clouds get normals over the same area of the object (keep it at most the training
+    ``num_points``).
     """
 
     def __init__(
@@ -111,12 +118,18 @@ class SemCorrModel(CrossPoseModel):
         dropout: float = 0.0,
         shared_embedder: bool = True,
         normalize_embedding: bool = True,
+        normals_k: int = 0,
+        normals_pool: int = 256,
     ) -> None:
         super().__init__()
         embed_hidden = list(embed_hidden) if embed_hidden is not None else [emb_dim // 4, emb_dim // 2, emb_dim]
         head_hidden = list(head_hidden) if head_hidden is not None else [emb_dim // 2, emb_dim // 4, emb_dim // 8]
         if len(embed_hidden) != 3 or len(head_hidden) != 3:
             raise ValueError("SemCorrModel: embed_hidden and head_hidden must list 3 widths each (paper IV-D)")
+        if normals_k != 0 and normals_k < 3:
+            raise ValueError(f"SemCorrModel: normals_k must be 0 (off) or >= 3 neighbours, got {normals_k}")
+        if normals_k and normals_pool < normals_k:
+            raise ValueError(f"SemCorrModel: normals_pool ({normals_pool}) must be >= normals_k ({normals_k})")
         self.feature_dim = int(feature_dim)
         self._config = dict(
             feature_dim=self.feature_dim,
@@ -128,8 +141,10 @@ class SemCorrModel(CrossPoseModel):
             dropout=dropout,
             shared_embedder=shared_embedder,
             normalize_embedding=normalize_embedding,
+            normals_k=int(normals_k),
+            normals_pool=int(normals_pool),
         )
-        dims = [self.feature_dim + 3, *embed_hidden, emb_dim]
+        dims = [self.feature_dim + (6 if normals_k else 3), *embed_hidden, emb_dim]
         self.embed_a = mlp(dims)
         self.embed_b = self.embed_a if shared_embedder else mlp(dims)
         self.pointer_ab = PointerTransformer(emb_dim, heads, ff_dim, dropout)
@@ -148,8 +163,12 @@ class SemCorrModel(CrossPoseModel):
         return dict(self._config)
 
     def _embed(self, net: nn.Module, points: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
-        """g_ε([F, P - mean(P)]): (B, N, 3), (B, N, C) → (B, N, emb_dim)."""
-        emb = net(torch.cat([feats, points - points.mean(dim=1, keepdim=True)], dim=-1))
+        """g_ε([F, P - mean(P)]) (with ``normals_k``: g_ε([F, P - mean(P), normals(P)])): (B, N, 3), (B, N, C)
+        → (B, N, emb_dim)."""
+        parts = [feats, points - points.mean(dim=1, keepdim=True)]
+        if self._config["normals_k"]:
+            parts.append(local_normals(points, self._config["normals_k"], self._config["normals_pool"]))
+        emb = net(torch.cat(parts, dim=-1))
         if self._config["normalize_embedding"]:
             emb = (emb - emb.mean(dim=1, keepdim=True)) / (emb.std(dim=1, keepdim=True, unbiased=False) + 1e-5)
         return emb
