@@ -205,11 +205,9 @@ def local_normals(points: torch.Tensor, k: int, pool: int | None = None, eps: fl
             ref = p[:, rows]
         k = min(k, ref.shape[1])
         idx = torch.cdist(p, ref).topk(k, dim=-1, largest=False).indices  # (B, N, k) rows of ref
-        nb = torch.gather(ref.unsqueeze(1).expand(-1, p.shape[1], -1, -1), 2, idx.unsqueeze(-1).expand(-1, -1, -1, 3))
-        d = nb - nb.mean(dim=2, keepdim=True)  # (B, N, k, 3)
+        nb = ref[torch.arange(p.shape[0], device=p.device)[:, None, None], idx]  # (B, N, k, 3)
+        d = nb - nb.mean(dim=2, keepdim=True)
         cov = d.transpose(-1, -2) @ d / k + eps * torch.eye(3, dtype=p.dtype, device=p.device)
-        n = torch.linalg.eigh(cov.double())[1][..., 0].to(p.dtype)  # eigenvalues ascending: least spread
-        n = n / n.norm(dim=-1, keepdim=True).clamp_min(EPS)
-        out = (p - p.mean(dim=1, keepdim=True)) * n
-        sign = torch.where(out.sum(-1, keepdim=True) < 0, -1.0, 1.0).to(p.dtype)
-        return n * sign
+        n = torch.linalg.eigh(cov.double())[1][..., 0].to(p.dtype)  # unit eigenvector of the least spread
+        outward = ((p - p.mean(dim=1, keepdim=True)) * n).sum(-1, keepdim=True) >= 0
+        return torch.where(outward, n, -n)
