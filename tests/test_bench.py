@@ -214,6 +214,36 @@ def test_normals_is_a_setting_of_our_model_only(tmp_path):
     assert "normals_k" not in _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
 
 
+def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
+    """``--pour-approach toward_manipulator`` changes the demonstrated goal (and so every method's training key
+    and the oracle), not the first frame; the default leaves every key as it was and the report silent."""
+    from semcorr.bench.mug import BenchConfig, Workspace, _parse, _pour_text
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    toward, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-approach",
+                                    "toward_manipulator"])
+    assert plain.pour_approach == "away_from_handle" and plain.pour_key() == {} and _pour_text(plain) == ""
+    for method in ("semcorr", "semcorr-whole", "taxpose"):
+        assert "pour_approach" not in plain.train_key(method)
+        assert toward.train_key(method) == {**plain.train_key(method), "pour_approach": "toward_manipulator"}
+        assert toward.run_key(method)["pour_approach"] == "toward_manipulator"
+    assert "towards the manipulator" in _pour_text(toward)
+    demos = [Workspace(cfg, tmp_path / name).demo(0) for cfg, name in ((plain, "a"), (toward, "b"))]
+    np.testing.assert_allclose(demos[0].meta["T_world_from_a"], demos[1].meta["T_world_from_a"])
+    np.testing.assert_allclose(demos[0].frames[0].depth, demos[1].frames[0].depth)
+    goals = [np.asarray(d.meta["T_world_from_a_goal"]) for d in demos]
+    assert np.abs(goals[0] - goals[1]).max() > 1e-3
+    # towards A's start: the goal's mouth lies on the side of B that faces A's initial position
+    b, a0 = np.asarray(demos[1].meta["T_world_from_b"])[:2, 3], np.asarray(demos[1].meta["T_world_from_a"])[:2, 3]
+    assert (goals[1][:2, 3] - b) @ (a0 - b) > 0
+    with pytest.raises(ValueError, match="pour_approach"):
+        BenchConfig(task="mug-pour", pour_approach="sideways")
+    with pytest.raises(SystemExit):
+        _parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "sideways"])
+    with pytest.raises(SystemExit):  # a Mug-Pour setting only
+        _parse("mug-rack", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
+
+
 @pytest.mark.slow
 def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     """Mug-Rack as in TAX-Pose / NDF by default: one rack with one peg at a fixed place, the pool filled

@@ -147,6 +147,9 @@ class BenchConfig:
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
     #: Mug-Rack: where the rack stands in every scene (``semcorr.sim.DemoConfig.rack_placement``)
     rack_placement: str = "fixed"
+    #: Mug-Pour: the side of the target the demonstrations (and the test oracle) pour from
+    #: (``semcorr.sim.DemoConfig.pour_approach``)
+    pour_approach: str = "away_from_handle"
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
@@ -154,6 +157,10 @@ class BenchConfig:
     test_objects: str = "novel"
 
     def __post_init__(self) -> None:
+        from semcorr.sim.demos import POUR_APPROACHES
+
+        if self.pour_approach not in POUR_APPROACHES:
+            raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
         if self.test_objects not in TEST_OBJECTS:
             raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)}, got {self.test_objects!r}")
 
@@ -193,7 +200,8 @@ class BenchConfig:
             "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
             "whole_objects": METHODS[method].whole_objects,
             "steps": p.steps, "batch_size": p.batch_size,
-            "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs, **self.rack_key(),
+            "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs,
+            **self.rack_key(), **self.pour_key(),
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
@@ -205,6 +213,13 @@ class BenchConfig:
             return {}
         return {"n_racks": self.profile.n_racks, "rack_pegs": self.profile.rack_pegs,
                 "rack_placement": self.rack_placement}
+
+    def pour_key(self) -> dict[str, Any]:
+        """What the Mug-Pour demonstrations and oracle depend on besides the objects and seeds: empty for the
+        default pour side, so every earlier record stays valid."""
+        if self.task != "mug-pour" or self.pour_approach == "away_from_handle":
+            return {}
+        return {"pour_approach": self.pour_approach}
 
     def test_indices(self) -> list[int]:
         n = self.profile.n_test_pairs
@@ -257,7 +272,8 @@ class Workspace:
     def sim_config(self):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement)
+        return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement,
+                          pour_approach=self.cfg.pour_approach)
 
     def backbone(self):
         from semcorr.registry import create_backbone
@@ -480,7 +496,7 @@ def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -
 def oracle_success(ws: Workspace) -> dict[str, Any]:
     """Mean success of the oracle interaction pose on the test pairs (cached under OUT/cache)."""
     key = {"task": ws.cfg.task, "setting": ws.cfg.setting, "test_pairs": ws.cfg.test_indices(),
-           "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.rack_key()}
+           "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.rack_key(), **ws.cfg.pour_key()}
     path = ws.out / "cache" / "oracle.json"
     if path.exists():
         cached = json.loads(path.read_text())
@@ -658,6 +674,13 @@ def _rack_text(cfg: BenchConfig) -> str:
     return f" Racks: {p.n_racks}, {pegs}, standing {where}."
 
 
+def _pour_text(cfg: BenchConfig) -> str:
+    """The Mug-Pour demonstrations' pour side in words (empty for the default)."""
+    if not cfg.pour_key():
+        return ""
+    return " **Pour side: towards the manipulator's initial position** (demonstrations and oracle), not away from the target's handle."
+
+
 def _test_objects_text(cfg: BenchConfig) -> str:
     """The test scenes' objects in words (empty for the benchmark's novel test family)."""
     if cfg.test_objects == "novel":
@@ -691,7 +714,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
              f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}; "
-             f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
+             f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
     for method, res in results["methods"].items():
@@ -831,6 +854,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
+        **cfg.pour_key(),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
         "diagnostics": {m: {str(k): diagnostics(cfg.task, [records[(seed, k, m)] for seed in seeds])
                             for k in cfg.shots} for m in cfg.methods},
@@ -894,6 +918,13 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="racks 0..N-1 in the pool (default: the profile's, 1 for cpu)")
         parser.add_argument("--rack-pegs", type=int, default=None, metavar="K",
                             help="pegs per rack (default: the profile's, 1 for cpu; 0 = 1–3 drawn per rack)")
+    if task == "mug-pour":
+        from semcorr.sim.demos import POUR_APPROACHES
+
+        parser.add_argument("--pour-approach", choices=POUR_APPROACHES, default="away_from_handle",
+                            help="the side of the target that the demonstrations and the test oracle pour from: "
+                                 "away_from_handle (opposite its handle, a semantic part; default) or "
+                                 "toward_manipulator (the side facing the manipulator's initial position)")
     parser.add_argument("--test-objects", choices=tuple(TEST_OBJECTS), default="novel",
                         help="novel: the test family's pairs (the benchmark, default); training: the training "
                              "family's pairs in new scenes (new poses and views), to tell a failure across views "
@@ -955,7 +986,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {}))
+                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
     return cfg, Path(ns.out)
 
 
