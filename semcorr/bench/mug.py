@@ -39,6 +39,7 @@ from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAWS_HELP, check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
+from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 
 
 #: bumped when a change makes earlier per-seed results stale (resuming never mixes them in)
@@ -149,7 +150,7 @@ class BenchConfig:
     rack_placement: str = "fixed"
     #: Mug-Pour: the side of the target the demonstrations (and the test oracle) pour from
     #: (``semcorr.sim.DemoConfig.pour_approach``)
-    pour_approach: str = "away_from_handle"
+    pour_approach: str = DEFAULT_POUR_APPROACH
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
@@ -157,8 +158,6 @@ class BenchConfig:
     test_objects: str = "novel"
 
     def __post_init__(self) -> None:
-        from semcorr.sim.demos import POUR_APPROACHES
-
         if self.pour_approach not in POUR_APPROACHES:
             raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
         if self.test_objects not in TEST_OBJECTS:
@@ -217,7 +216,7 @@ class BenchConfig:
     def pour_key(self) -> dict[str, Any]:
         """What the Mug-Pour demonstrations and oracle depend on besides the objects and seeds: empty for the
         default pour side, so every earlier record stays valid."""
-        if self.task != "mug-pour" or self.pour_approach == "away_from_handle":
+        if self.task != "mug-pour" or self.pour_approach == DEFAULT_POUR_APPROACH:
             return {}
         return {"pour_approach": self.pour_approach}
 
@@ -909,8 +908,6 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                         help="training-time scale augmentation: the whole scene is scaled by a factor log-uniform "
                              "in [1/(1+A), 1+A] (default: the profile's, 0 = off)")
     if task == "mug-rack":
-        from semcorr.sim.demos import RACK_PLACEMENTS
-
         parser.add_argument("--rack-placement", choices=RACK_PLACEMENTS, default="fixed",
                             help="fixed: the rack stands at one place with its peg towards the camera's right, as in "
                                  "TAX-Pose / NDF (default); random: random place and yaw in every scene")
@@ -919,9 +916,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         parser.add_argument("--rack-pegs", type=int, default=None, metavar="K",
                             help="pegs per rack (default: the profile's, 1 for cpu; 0 = 1–3 drawn per rack)")
     if task == "mug-pour":
-        from semcorr.sim.demos import POUR_APPROACHES
-
-        parser.add_argument("--pour-approach", choices=POUR_APPROACHES, default="away_from_handle",
+        parser.add_argument("--pour-approach", choices=POUR_APPROACHES, default=DEFAULT_POUR_APPROACH,
                             help="the side of the target that the demonstrations and the test oracle pour from: "
                                  "away_from_handle (opposite its handle, a semantic part; default) or "
                                  "toward_manipulator (the side facing the manipulator's initial position)")

@@ -14,6 +14,13 @@ from __future__ import annotations
 
 import importlib
 
+#: ``DemoConfig.pour_approach``: the side of the target a pouring pose pours over (see :mod:`~semcorr.sim.demos`);
+#: here, not in ``demos``, so a command can offer the choices without importing the simulator
+POUR_APPROACHES = ("away_from_handle", "toward_manipulator")
+DEFAULT_POUR_APPROACH = POUR_APPROACHES[0]
+#: ``DemoConfig.rack_placement``: where a rack stands in a scene
+RACK_PLACEMENTS = ("random", "fixed")
+
 _EXPORTS = {
     "generate_mug": "assets", "generate_mugs": "assets", "generate_rack": "assets", "user_object": "assets",
     "MugParams": "assets", "MugGeometry": "assets", "ObjectAsset": "assets", "RackParams": "assets",
@@ -31,4 +38,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'semcorr.sim' has no attribute {name!r}")
 
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "POUR_APPROACHES", "DEFAULT_POUR_APPROACH", "RACK_PLACEMENTS"])

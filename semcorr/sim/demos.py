@@ -24,6 +24,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 from semcorr.sim.assets import ObjectAsset, generate_mug, generate_rack, rack_params
 from semcorr.sim.oracle import hang_pose, pour_pose
 from semcorr.sim.world import Camera, RenderResult, SimWorld
@@ -50,7 +51,7 @@ class DemoConfig:
     #: demonstrated region is a semantic part that a one-shot part matcher can find on a novel mug; targets
     #: without handle geometry fall back to the next) or ``"toward_manipulator"`` (the side facing A's
     #: initial position, which depends on the layout only)
-    pour_approach: str = "away_from_handle"
+    pour_approach: str = DEFAULT_POUR_APPROACH
     #: where a rack stands: ``"random"`` (random table position and yaw, like a mug) or ``"fixed"``
     #: (the Mug-Rack setting of TAX-Pose / NDF: the rack always stands at ``rack_xy`` with its first peg
     #: pointing along ``rack_peg_azimuth_deg``, about +z from +x; only the mug's pose varies)
@@ -110,8 +111,6 @@ class _Layout:
     extra: dict
 
 
-POUR_APPROACHES = ("away_from_handle", "toward_manipulator")
-RACK_PLACEMENTS = ("random", "fixed")
 
 
 def _approach_yaw(b: ObjectAsset, T_b: np.ndarray, xy_a, approach: str) -> float:
