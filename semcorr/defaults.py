@@ -23,6 +23,9 @@ YAWS_HELP = ("test-time augmentation: also predict with both clouds turned about
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
 #: on simulated Mug-Pour it doubled the success of oracle regions (see the README)
 DEFAULT_VIEW_AUGMENT = 0.5
+#: how CrossPoseModule yaws its normalised frame about the up direction: "none" keeps the input's yaw (the
+#: paper's); "layout" turns the manipulator's centroid onto +x from the manipulandum's (README)
+YAW_FRAMES = ("none", "layout")
 #: which clouds a cross-pose model is trained and run on: the regions of interaction (the paper's method) or
 #: the whole objects (as TAX-Pose does)
 OBJECTS = ("region", "whole")

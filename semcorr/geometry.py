@@ -159,6 +159,20 @@ def rotation_to_z(up: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     return roma.rotvec_to_rotmat(axis * angle)
 
 
+def yaw_to_x(direction: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """(B, 3, 3) the rotation about +z that turns the horizontal part (x, y) of each (B, 3) ``direction`` onto
+    +x. A direction with no horizontal part (shorter than ``eps``) gets the identity. Used to fix the yaw of
+    an upright frame by the scene's layout."""
+    d = direction[..., :2]
+    n = d.norm(dim=-1)
+    ok = n > eps
+    c = torch.where(ok, d[..., 0] / n.clamp_min(eps), torch.ones_like(n))
+    s = torch.where(ok, d[..., 1] / n.clamp_min(eps), torch.zeros_like(n))
+    R = torch.zeros(*direction.shape[:-1], 3, 3, dtype=direction.dtype, device=direction.device)
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, s, -s, c, 1.0
+    return R
+
+
 def yaw_transforms(k: int, dtype=torch.float32, device=None) -> torch.Tensor:
     """(k, 4, 4) rotations about +z through the origin by ``360° · i / k``, i = 0..k-1 (the first is the
     identity). ``k`` ≥ 1."""

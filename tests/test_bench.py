@@ -214,6 +214,29 @@ def test_normals_is_a_setting_of_our_model_only(tmp_path):
     assert "normals_k" not in _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
 
 
+def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
+    """``--yaw-frame layout`` retrains every method (its training key changes), reaches the trained module and is
+    named in the report; the default leaves every key as it was."""
+    from semcorr.bench.mug import _parse, _yaw_frame_text
+    from semcorr.bench.oneshot import OneShotConfig, fit_pairs
+    from semcorr.model.synthetic import make_synthetic_pair
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    layout, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--yaw-frame", "layout"])
+    assert plain.profile.yaw_frame == "none" and _yaw_frame_text(plain) == ""
+    for method in ("semcorr", "semcorr-whole", "taxpose"):
+        assert "yaw_frame" not in plain.train_key(method)
+        assert layout.train_key(method) == {**plain.train_key(method), "yaw_frame": "layout"}
+    assert "fixed by the layout" in _yaw_frame_text(layout)
+    pair = make_synthetic_pair(seed=1, feature_dim=0, n_points=32)
+    module, _ = fit_pairs([pair], OneShotConfig(backbone=None, model_features=False, steps=2, batch_size=2,
+                                                num_points=32, model_kwargs={"emb_dim": 16, "ff_dim": 32},
+                                                yaw_frame="layout"), tmp_path / "run")
+    assert module.hparams.yaw_frame == "layout"
+    with pytest.raises(SystemExit):
+        _parse("mug-pour", ["--out", str(tmp_path), "--yaw-frame", "camera"])
+
+
 def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
     """``--pour-approach toward_manipulator`` changes the demonstrated goal (and so every method's training key
     and the oracle), not the first frame; the default leaves every key as it was and the report silent."""
@@ -242,6 +265,35 @@ def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
         _parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "sideways"])
     with pytest.raises(SystemExit):  # a Mug-Pour setting only
         _parse("mug-rack", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
+
+
+def test_pour_spin_is_a_setting_of_the_demonstrations(tmp_path):
+    """``--pour-spin kept`` changes the demonstrated goal's spin about the manipulator's axis (so every training
+    key and the oracle), not its axis or the first frame; it combines with ``--pour-approach``."""
+    from semcorr.bench.mug import BenchConfig, Workspace, _parse, _pour_text
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    kept, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-spin", "kept"])
+    both, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-spin", "kept",
+                                  "--pour-approach", "toward_manipulator"])
+    assert plain.pour_spin == "handle_up" and "pour_spin" not in plain.train_key("semcorr")
+    for method in ("semcorr", "semcorr-whole", "taxpose"):
+        assert kept.train_key(method) == {**plain.train_key(method), "pour_spin": "kept"}
+    assert both.pour_key() == {"pour_approach": "toward_manipulator", "pour_spin": "kept"}
+    assert "Spin: kept" in _pour_text(kept) and "towards the manipulator" not in _pour_text(kept)
+    assert "Spin: kept" in _pour_text(both) and "towards the manipulator" in _pour_text(both)
+    demos = [Workspace(cfg, tmp_path / name).demo(0) for cfg, name in ((plain, "a"), (kept, "b"))]
+    np.testing.assert_allclose(demos[0].frames[0].depth, demos[1].frames[0].depth)
+    start, (g0, g1) = np.asarray(demos[1].meta["T_world_from_a"]), (np.asarray(d.meta["T_world_from_a_goal"]) for d in demos)
+    np.testing.assert_allclose(g0[:3, 2], g1[:3, 2], atol=1e-9)  # the same axis ...
+    assert np.abs(g0[:3, :3] - g1[:3, :3]).max() > 1e-2  # ... another spin: the shortest turn from the start
+    R = g1[:3, :3] @ start[:3, :3].T
+    turn = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert abs(turn - np.degrees(np.arccos(start[:3, 2] @ g1[:3, 2]))) < 1e-4
+    with pytest.raises(ValueError, match="pour_spin"):
+        BenchConfig(task="mug-pour", pour_spin="twisted")
+    with pytest.raises(SystemExit):  # a Mug-Pour setting only
+        _parse("mug-rack", ["--out", str(tmp_path), "--pour-spin", "kept"])
 
 
 @pytest.mark.slow

@@ -183,6 +183,22 @@ def test_yaw_transforms_are_the_cyclic_group_about_z():
         geo.yaw_transforms(0)
 
 
+def test_yaw_to_x_turns_the_horizontal_direction_onto_x():
+    d = torch.tensor([[0.0, 2.0, 0.5], [-1.0, -1.0, 3.0], [1e-9, 0.0, 1.0], [0.3, 0.0, 0.0]], dtype=torch.float64)
+    R = geo.yaw_to_x(d)
+    turned = (R @ d.unsqueeze(-1)).squeeze(-1)
+    torch.testing.assert_close(turned[:2, 1], torch.zeros(2, dtype=torch.float64), atol=1e-12, rtol=0)
+    assert bool((turned[:2, 0] > 0).all())
+    torch.testing.assert_close(turned[:, 2], d[:, 2])  # a turn about z: heights stay
+    torch.testing.assert_close(R.transpose(1, 2) @ R, torch.eye(3, dtype=torch.float64).expand(4, 3, 3))
+    assert torch.allclose(torch.linalg.det(R), torch.ones(4, dtype=torch.float64))
+    torch.testing.assert_close(R[2], torch.eye(3, dtype=torch.float64))  # no horizontal part: no turn
+    torch.testing.assert_close(R[3], torch.eye(3, dtype=torch.float64))  # already along +x
+    # turning a direction with a horizontal part first does not change where it ends up
+    Y, keep = geo.yaw_transforms(8, torch.float64)[3, :3, :3], [0, 1, 3]
+    torch.testing.assert_close(geo.yaw_to_x(d[keep] @ Y.T) @ Y, R[keep], atol=1e-12, rtol=0)
+
+
 def test_consensus_transform_averages_where_the_estimates_put_the_points():
     g = torch.Generator().manual_seed(3)
     P = torch.randn(2, 30, 3, generator=g, dtype=torch.float64)

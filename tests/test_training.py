@@ -305,6 +305,39 @@ def test_yaw_augmentation_makes_the_prediction_equivariant_to_its_yaws():
             module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, yaws=bad)
 
 
+def test_layout_yaw_frame_makes_the_prediction_invariant_to_the_scene_yaw():
+    """``yaw_frame="layout"``: an untrained model's single prediction turns exactly with the scene for any yaw
+    about the up axis (B's centroid fixed), so test-time yaws are skipped; the default frame does not; the
+    setting is saved with the module; a bad value is a clear error."""
+    from semcorr.geometry import yaw_transforms
+    from semcorr.model.module import CrossPoseModule
+
+    pair = make_synthetic_pair(seed=7, feature_dim=4, n_points=40)
+    pa, pb = pair.points_a.astype(np.float64), pair.points_b.astype(np.float64)
+    c = pb.mean(0)
+    G = np.eye(4)
+    G[:3, 3] = c
+    G = G @ yaw_transforms(8, torch.float64)[3].numpy() @ np.linalg.inv(G)  # +135° about z through B's centroid
+    moved = {}
+    for frame in ("none", "layout"):
+        torch.manual_seed(0)
+        module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4,
+                                 up_axis=[0.0, 0.0, 1.0], yaw_frame=frame)
+        for head in (module.model.residual_a, module.model.residual_b):
+            torch.nn.init.normal_(head[-1].weight, std=0.1)
+        plain = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
+        turned = module.predict_transform((pa @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_a,
+                                          (pb @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_b)
+        moved[frame] = np.abs(turned - G @ plain @ np.linalg.inv(G)).max()
+        if frame == "layout":
+            assert module.hparams.yaw_frame == "layout"
+            np.testing.assert_allclose(module.predict_transform(pair.points_a, pair.feats_a, pair.points_b,
+                                                                pair.feats_b, yaws=4), plain)
+    assert moved["layout"] < 1e-4 < 1e-3 < moved["none"], moved
+    with pytest.raises(ValueError, match="yaw_frame must be one of"):
+        CrossPoseModule(yaw_frame="camera")
+
+
 # ---------------------------------------------------------------------------- overfit
 def overfit_run(tmp_path, steps: int = 150, seed: int = 4, lr: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
     """Train a small SemCorrModel on ONE synthetic pair (two distinct random shapes, A carved to fit B,

@@ -37,9 +37,10 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAWS_HELP, check_yaws, reestimate_rounds)
+                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAW_FRAMES, YAWS_HELP, check_yaws,
+                              reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
-from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
+from semcorr.sim import DEFAULT_POUR_APPROACH, DEFAULT_POUR_SPIN, POUR_APPROACHES, POUR_SPINS, RACK_PLACEMENTS
 
 
 #: bumped when a change makes earlier per-seed results stale (resuming never mixes them in)
@@ -104,6 +105,8 @@ class Profile:
     view_augment: float = DEFAULT_VIEW_AUGMENT
     #: training-time scale augmentation of the whole scene (CrossPoseDataset.scale_augment; 0 = off)
     scale_augment: float = 0.0
+    #: how every model's normalised input frame is yawed (CrossPoseModule.yaw_frame; "none" = the paper's)
+    yaw_frame: str = "none"
     #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
     model_kwargs: dict = field(default_factory=lambda: {
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
@@ -151,6 +154,9 @@ class BenchConfig:
     #: Mug-Pour: the side of the target the demonstrations (and the test oracle) pour from
     #: (``semcorr.sim.DemoConfig.pour_approach``)
     pour_approach: str = DEFAULT_POUR_APPROACH
+    #: Mug-Pour: how the demonstrations (and the test oracle) turn the manipulator about its own axis
+    #: (``semcorr.sim.DemoConfig.pour_spin``)
+    pour_spin: str = DEFAULT_POUR_SPIN
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
@@ -160,6 +166,8 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if self.pour_approach not in POUR_APPROACHES:
             raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
+        if self.pour_spin not in POUR_SPINS:
+            raise ValueError(f"BenchConfig: pour_spin must be one of {POUR_SPINS}, got {self.pour_spin!r}")
         if self.test_objects not in TEST_OBJECTS:
             raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)}, got {self.test_objects!r}")
 
@@ -204,6 +212,7 @@ class BenchConfig:
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
+            **({"yaw_frame": p.yaw_frame} if p.yaw_frame != "none" else {}),
         }
 
     def rack_key(self) -> dict[str, Any]:
@@ -215,10 +224,11 @@ class BenchConfig:
 
     def pour_key(self) -> dict[str, Any]:
         """What the Mug-Pour demonstrations and oracle depend on besides the objects and seeds: empty for the
-        default pour side, so every earlier record stays valid."""
-        if self.task != "mug-pour" or self.pour_approach == DEFAULT_POUR_APPROACH:
+        default pour side and spin, so every earlier record stays valid."""
+        if self.task != "mug-pour":
             return {}
-        return {"pour_approach": self.pour_approach}
+        return {**({"pour_approach": self.pour_approach} if self.pour_approach != DEFAULT_POUR_APPROACH else {}),
+                **({"pour_spin": self.pour_spin} if self.pour_spin != DEFAULT_POUR_SPIN else {})}
 
     def test_indices(self) -> list[int]:
         n = self.profile.n_test_pairs
@@ -272,7 +282,7 @@ class Workspace:
         from semcorr.sim import DemoConfig
 
         return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement,
-                          pour_approach=self.cfg.pour_approach)
+                          pour_approach=self.cfg.pour_approach, pour_spin=self.cfg.pour_spin)
 
     def backbone(self):
         from semcorr.registry import create_backbone
@@ -394,7 +404,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                             model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
-                            view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects)
+                            view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
+                            yaw_frame=p.yaw_frame)
         t_train = time.perf_counter()
         module, _ = fit_pairs(pairs, one, run_dir)
         t_train = time.perf_counter() - t_train
@@ -674,10 +685,14 @@ def _rack_text(cfg: BenchConfig) -> str:
 
 
 def _pour_text(cfg: BenchConfig) -> str:
-    """The Mug-Pour demonstrations' pour side in words (empty for the default)."""
-    if not cfg.pour_key():
-        return ""
-    return " **Pour side: towards the manipulator's initial position** (demonstrations and oracle), not away from the target's handle."
+    """The Mug-Pour demonstrations' pour side and spin in words (empty for the defaults)."""
+    key, text = cfg.pour_key(), ""
+    if "pour_approach" in key:
+        text += " **Pour side: towards the manipulator's initial position** (demonstrations and oracle), not away from the target's handle."
+    if "pour_spin" in key:
+        text += (" **Spin: kept** (demonstrations and oracle tilt the manipulator without turning it about its own axis), "
+                 "not turned so its handle is on top.")
+    return text
 
 
 def _test_objects_text(cfg: BenchConfig) -> str:
@@ -692,6 +707,13 @@ def _scale_text(cfg: BenchConfig) -> str:
     """The training-time scale augmentation in words (empty when off)."""
     a = cfg.profile.scale_augment
     return f", scale augmentation: 1/{1 + a:g}–{1 + a:g}" if a else ""
+
+
+def _yaw_frame_text(cfg: BenchConfig) -> str:
+    """The models' input yaw in words (empty for the default)."""
+    if cfg.profile.yaw_frame == "none":
+        return ""
+    return ", input yaw: fixed by the layout (the manipulator's centroid on +x; test-time yaws skipped)"
 
 
 def _normals_text(cfg: BenchConfig) -> str:
@@ -712,7 +734,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -907,6 +929,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--scale-augment", type=float, default=None, metavar="A",
                         help="training-time scale augmentation: the whole scene is scaled by a factor log-uniform "
                              "in [1/(1+A), 1+A] (default: the profile's, 0 = off)")
+    parser.add_argument("--yaw-frame", choices=YAW_FRAMES, default=None,
+                        help="the yaw of every model's normalised input frame: none (the input's, as in the paper; "
+                             "default) or layout (turned so the manipulator's centroid lies along +x from the "
+                             "manipulandum's: the input no longer depends on the scene's yaw, and --yaws is moot)")
     if task == "mug-rack":
         parser.add_argument("--rack-placement", choices=RACK_PLACEMENTS, default="fixed",
                             help="fixed: the rack stands at one place with its peg towards the camera's right, as in "
@@ -920,6 +946,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="the side of the target that the demonstrations and the test oracle pour from: "
                                  "away_from_handle (opposite its handle, a semantic part; default) or "
                                  "toward_manipulator (the side facing the manipulator's initial position)")
+        parser.add_argument("--pour-spin", choices=POUR_SPINS, default=DEFAULT_POUR_SPIN,
+                            help="how the demonstrations and the test oracle turn the manipulator about its own "
+                                 "axis: handle_up (its handle on top, opposite the lip it pours over; default) or "
+                                 "kept (its initial spin: the demonstrated motion only swings its axis)")
     parser.add_argument("--test-objects", choices=tuple(TEST_OBJECTS), default="novel",
                         help="novel: the test family's pairs (the benchmark, default); training: the training "
                              "family's pairs in new scenes (new poses and views), to tell a failure across views "
@@ -965,6 +995,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         ours.pop("normals_k", None)
         if ns.normals:  # absent when off: the model's key, and so every earlier record, stays the same
             ours["normals_k"] = ns.normals
+    if ns.yaw_frame is not None:
+        profile.yaw_frame = ns.yaw_frame
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
             raise ValueError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")
@@ -981,7 +1013,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
+                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach, "pour_spin": ns.pour_spin}))
     return cfg, Path(ns.out)
 
 

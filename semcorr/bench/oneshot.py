@@ -65,6 +65,8 @@ class OneShotConfig:
     view_augment: float = DEFAULT_VIEW_AUGMENT
     #: largest relative change of the whole scene's size in training (CrossPoseDataset.scale_augment; 0 = off)
     scale_augment: float = 0.0
+    #: how the model's normalised frame is yawed (CrossPoseModule.yaw_frame): "none" or "layout"
+    yaw_frame: str = "none"
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
@@ -178,7 +180,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
-                             backbone=cfg.backbone if cfg.model_features else None, objects=cfg.objects)
+                             backbone=cfg.backbone if cfg.model_features else None, objects=cfg.objects,
+                             yaw_frame=cfg.yaw_frame)
     logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
     trainer = L.Trainer(
         max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,

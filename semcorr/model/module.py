@@ -8,8 +8,9 @@ import lightning as L
 import numpy as np
 import torch
 
-from semcorr.defaults import check_objects, check_yaws
-from semcorr.geometry import consensus_transform, rotation_error_deg, rotation_to_z, transform_points, yaw_transforms
+from semcorr.defaults import YAW_FRAMES, check_objects, check_yaws
+from semcorr.geometry import (consensus_transform, rotation_error_deg, rotation_to_z, transform_points, yaw_to_x,
+                              yaw_transforms)
 from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import create_model
 
@@ -23,6 +24,11 @@ class CrossPoseModule(L.LightningModule):
     camera frame; ``up_axis`` when a batch has none) becomes +z, and divided by ``length_scale`` metres. The
     network thus sees upright, object-sized coordinates of order 1 whatever the camera's tilt; predicted
     transforms are mapped back to the input frame in metres. Losses are in units of ``length_scale``.
+    ``yaw_frame="layout"`` also turns that frame about +z so the horizontal direction from B's centroid to
+    A's centroid is +x: the network's input no longer depends on the scene's yaw about the up direction (nor
+    on the camera's azimuth), so it need not learn to turn its answer with the scene, and test-time yaws
+    (``predict_transform(yaws=K)``) would all see the same input and are skipped. ``"none"`` (default)
+    keeps the input frame's yaw, as the paper does.
     Validation logs the losses, the rotation error (deg) and the translation error (mm) of A's centroid
     at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``).
     Everything hangs off ``save_hyperparameters``, so ``load_from_checkpoint(path)`` rebuilds the model.
@@ -46,11 +52,14 @@ class CrossPoseModule(L.LightningModule):
         backbone_kwargs: dict[str, Any] | None = None,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - jsonargparse needs a plain default
         objects: Literal["region", "whole"] = "region",
+        yaw_frame: Literal["none", "layout"] = "none",
     ) -> None:
         super().__init__()
         if length_scale <= 0:
             raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
         check_objects(objects, "CrossPoseModule")
+        if yaw_frame not in YAW_FRAMES:
+            raise ValueError(f"CrossPoseModule: yaw_frame must be one of {YAW_FRAMES}, got {yaw_frame!r}")
         self.save_hyperparameters()
         self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
         self.feature_dim = feature_dim
@@ -60,10 +69,14 @@ class CrossPoseModule(L.LightningModule):
     def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor, up: torch.Tensor):
         """(B, N, 3), (B, M, 3) metres and (B, 3) world-up directions in their frame → the clouds in the
         normalised frame ``p_n = R_up (p - c) / s`` and that frame ``(c, R_up)``: c (B, 1, 3) is B's
-        centroid, R_up (B, 3, 3) turns ``up`` onto +z."""
+        centroid, R_up (B, 3, 3) turns ``up`` onto +z (and, with ``yaw_frame="layout"``, A's centroid onto
+        the +x side of the x–z plane through c)."""
         centre = points_b.mean(dim=1, keepdim=True)
         s = self.hparams.length_scale
         R_up = rotation_to_z(up.to(points_a.dtype))
+        if self.hparams.yaw_frame == "layout":
+            a_from_b = ((points_a.mean(dim=1, keepdim=True) - centre) @ R_up.transpose(1, 2)).squeeze(1)
+            R_up = yaw_to_x(a_from_b) @ R_up
         return ((points_a - centre) @ R_up.transpose(1, 2) / s, (points_b - centre) @ R_up.transpose(1, 2) / s,
                 (centre, R_up))
 
@@ -170,6 +183,8 @@ class CrossPoseModule(L.LightningModule):
         input), each prediction is turned back, and the ``yaws`` estimates are merged by
         :func:`~semcorr.geometry.consensus_transform` on A's points. It costs ``yaws`` forward passes."""
         yaws = check_yaws(yaws, "predict_transform: yaws")
+        if self.hparams.yaw_frame == "layout":
+            yaws = 1  # every turned copy would normalise to the same input
         as_numpy = isinstance(points_a, np.ndarray)
         tensors = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x) for x in (points_a, feats_a, points_b, feats_b)]
         single = tensors[0].dim() == 2
