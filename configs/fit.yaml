@@ -9,6 +9,7 @@ model:
   lambda_corr: 1.0
   lambda_cons: 1.0
   # model_kwargs: {normals_k: 16}  # our model only: each point's surface normal (16 neighbours) as an input too
+  # yaw_frame: layout       # the input's yaw fixed by the layout (A's centroid along +x from B's); default none
 data:
   demos: []
   backbone: dinov2_vits14   # the offline default; --plugin NAME overrides

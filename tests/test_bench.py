@@ -267,35 +267,6 @@ def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
         _parse("mug-rack", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
 
 
-def test_pour_spin_is_a_setting_of_the_demonstrations(tmp_path):
-    """``--pour-spin kept`` changes the demonstrated goal's spin about the manipulator's axis (so every training
-    key and the oracle), not its axis or the first frame; it combines with ``--pour-approach``."""
-    from semcorr.bench.mug import BenchConfig, Workspace, _parse, _pour_text
-
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    kept, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-spin", "kept"])
-    both, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-spin", "kept",
-                                  "--pour-approach", "toward_manipulator"])
-    assert plain.pour_spin == "handle_up" and "pour_spin" not in plain.train_key("semcorr")
-    for method in ("semcorr", "semcorr-whole", "taxpose"):
-        assert kept.train_key(method) == {**plain.train_key(method), "pour_spin": "kept"}
-    assert both.pour_key() == {"pour_approach": "toward_manipulator", "pour_spin": "kept"}
-    assert "Spin: kept" in _pour_text(kept) and "towards the manipulator" not in _pour_text(kept)
-    assert "Spin: kept" in _pour_text(both) and "towards the manipulator" in _pour_text(both)
-    demos = [Workspace(cfg, tmp_path / name).demo(0) for cfg, name in ((plain, "a"), (kept, "b"))]
-    np.testing.assert_allclose(demos[0].frames[0].depth, demos[1].frames[0].depth)
-    start, (g0, g1) = np.asarray(demos[1].meta["T_world_from_a"]), (np.asarray(d.meta["T_world_from_a_goal"]) for d in demos)
-    np.testing.assert_allclose(g0[:3, 2], g1[:3, 2], atol=1e-9)  # the same axis ...
-    assert np.abs(g0[:3, :3] - g1[:3, :3]).max() > 1e-2  # ... another spin: the shortest turn from the start
-    R = g1[:3, :3] @ start[:3, :3].T
-    turn = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
-    assert abs(turn - np.degrees(np.arccos(start[:3, 2] @ g1[:3, 2]))) < 1e-4
-    with pytest.raises(ValueError, match="pour_spin"):
-        BenchConfig(task="mug-pour", pour_spin="twisted")
-    with pytest.raises(SystemExit):  # a Mug-Pour setting only
-        _parse("mug-rack", ["--out", str(tmp_path), "--pour-spin", "kept"])
-
-
 @pytest.mark.slow
 def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     """Mug-Rack as in TAX-Pose / NDF by default: one rack with one peg at a fixed place, the pool filled

@@ -193,62 +193,6 @@ def test_pour_approach_side(assets, approach):
         _sample_layout("pour", a, b, np.random.default_rng(0), DemoConfig(pour_approach="sideways"))
 
 
-def _angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
-
-
-def test_pour_spin_kept_only_swings_the_axis(assets):
-    """``keep_spin_from``: the goal has the oracle's axis, reached from A's initial rotation by the shortest turn,
-    so the motion is the same whatever A's initial spin about its own axis; in a demonstration A is lifted
-    until its lowest vertex, handle included, clears B's rim."""
-    from semcorr.sim.demos import DemoConfig, _mesh_vertices, _sample_layout
-
-    a, b = assets["train"]
-    T_a = _T([-0.12, 0.1, 0.01], Rotation.from_euler("z", 0.3).as_matrix())
-    plain = pour_pose(a, b, T_B, approach_yaw=0.7)
-    motions = []
-    for spin in (0.0, 1.0, np.pi):  # A's initial spin about its own axis
-        T_start = T_a @ _T([0, 0, 0], Rotation.from_euler("z", spin).as_matrix())
-        kept = pour_pose(a, b, T_B, approach_yaw=0.7, keep_spin_from=T_start)
-        np.testing.assert_allclose(kept[:3, 2], plain[:3, 2], atol=1e-9)  # the same axis and mouth
-        np.testing.assert_allclose(kept[:3, 3], plain[:3, 3], atol=1e-4)  # (the rim is sampled: < 0.1 mm)
-        R = kept[:3, :3] @ T_start[:3, :3].T
-        assert abs(_angle_deg(R) - np.degrees(np.arccos(T_start[:3, 2] @ kept[:3, 2]))) < 1e-6  # shortest
-        motions.append(kept @ np.linalg.inv(T_start))
-    for M in motions[1:]:
-        np.testing.assert_allclose(M[:3, :3], motions[0][:3, :3], atol=1e-9)
-        np.testing.assert_allclose(M[:3, 3], motions[0][:3, 3], atol=1e-4)
-    assert _angle_deg(plain[:3, :3] @ T_a[:3, :3].T) - _angle_deg(motions[0][:3, :3]) > 1.0  # not the default
-    verts = _mesh_vertices(str(a.mesh_path))
-    for seed in range(6):
-        layout = _sample_layout("pour", a, b, np.random.default_rng(seed), DemoConfig(pour_spin="kept"))
-        low = (verts @ layout.T_goal[:3, :3].T + layout.T_goal[:3, 3])[:, 2].min()
-        assert low >= layout.T_b[2, 3] + b.geometry.rim_height + 0.008 - 1e-6
-        same = _sample_layout("pour", a, b, np.random.default_rng(seed), DemoConfig())
-        np.testing.assert_allclose(same.T_a, layout.T_a)
-        np.testing.assert_allclose(same.T_goal[:3, 2], layout.T_goal[:3, 2], atol=1e-9)
-    with pytest.raises(ValueError, match="pour_spin"):
-        _sample_layout("pour", a, b, np.random.default_rng(0), DemoConfig(pour_spin="twisted"))
-
-
-@pytest.mark.slow
-def test_pour_spin_kept_still_pours(assets):
-    """Kept spins (four initial spins a quarter turn apart, so one puts the handle near the lip A pours over,
-    lifted clear of B's rim) still pour: the oracle's sanity figure holds for them too."""
-    from semcorr.sim.demos import _mesh_vertices
-
-    a, b = assets["train"][0], assets["test"][1]
-    scores = []
-    for spin in (0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi):
-        T_start = _T([-0.1, 0.1, 0.0], Rotation.from_euler("z", spin).as_matrix())
-        T = pour_pose(a, b, T_B, approach_yaw=0.5, keep_spin_from=T_start,
-                      lowest_points=_mesh_vertices(str(a.mesh_path)))
-        r = evaluate_pour(a, b, T, T_B)
-        assert not r.collision
-        scores.append(r.success)
-    assert np.mean(scores) >= 0.9, scores
-
-
 def test_fixed_rack_placement(assets):
     """``rack_placement="fixed"`` stands the rack at the same place in every scene, its first peg along
     ``rack_peg_azimuth_deg``; the mug's pose still varies and the oracle still hangs it on that peg."""

@@ -40,7 +40,7 @@ from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEF
                               DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAW_FRAMES, YAWS_HELP, check_yaws,
                               reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
-from semcorr.sim import DEFAULT_POUR_APPROACH, DEFAULT_POUR_SPIN, POUR_APPROACHES, POUR_SPINS, RACK_PLACEMENTS
+from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 
 
 #: bumped when a change makes earlier per-seed results stale (resuming never mixes them in)
@@ -154,9 +154,6 @@ class BenchConfig:
     #: Mug-Pour: the side of the target the demonstrations (and the test oracle) pour from
     #: (``semcorr.sim.DemoConfig.pour_approach``)
     pour_approach: str = DEFAULT_POUR_APPROACH
-    #: Mug-Pour: how the demonstrations (and the test oracle) turn the manipulator about its own axis
-    #: (``semcorr.sim.DemoConfig.pour_spin``)
-    pour_spin: str = DEFAULT_POUR_SPIN
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
@@ -166,8 +163,6 @@ class BenchConfig:
     def __post_init__(self) -> None:
         if self.pour_approach not in POUR_APPROACHES:
             raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
-        if self.pour_spin not in POUR_SPINS:
-            raise ValueError(f"BenchConfig: pour_spin must be one of {POUR_SPINS}, got {self.pour_spin!r}")
         if self.test_objects not in TEST_OBJECTS:
             raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)}, got {self.test_objects!r}")
 
@@ -212,7 +207,7 @@ class BenchConfig:
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
-            **({"yaw_frame": p.yaw_frame} if p.yaw_frame != "none" else {}),
+            **({"yaw_frame": p.yaw_frame} if p.yaw_frame != "none" else {}),  # likewise
         }
 
     def rack_key(self) -> dict[str, Any]:
@@ -224,11 +219,10 @@ class BenchConfig:
 
     def pour_key(self) -> dict[str, Any]:
         """What the Mug-Pour demonstrations and oracle depend on besides the objects and seeds: empty for the
-        default pour side and spin, so every earlier record stays valid."""
-        if self.task != "mug-pour":
+        default pour side, so every earlier record stays valid."""
+        if self.task != "mug-pour" or self.pour_approach == DEFAULT_POUR_APPROACH:
             return {}
-        return {**({"pour_approach": self.pour_approach} if self.pour_approach != DEFAULT_POUR_APPROACH else {}),
-                **({"pour_spin": self.pour_spin} if self.pour_spin != DEFAULT_POUR_SPIN else {})}
+        return {"pour_approach": self.pour_approach}
 
     def test_indices(self) -> list[int]:
         n = self.profile.n_test_pairs
@@ -282,7 +276,7 @@ class Workspace:
         from semcorr.sim import DemoConfig
 
         return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement,
-                          pour_approach=self.cfg.pour_approach, pour_spin=self.cfg.pour_spin)
+                          pour_approach=self.cfg.pour_approach)
 
     def backbone(self):
         from semcorr.registry import create_backbone
@@ -685,14 +679,10 @@ def _rack_text(cfg: BenchConfig) -> str:
 
 
 def _pour_text(cfg: BenchConfig) -> str:
-    """The Mug-Pour demonstrations' pour side and spin in words (empty for the defaults)."""
-    key, text = cfg.pour_key(), ""
-    if "pour_approach" in key:
-        text += " **Pour side: towards the manipulator's initial position** (demonstrations and oracle), not away from the target's handle."
-    if "pour_spin" in key:
-        text += (" **Spin: kept** (demonstrations and oracle tilt the manipulator without turning it about its own axis), "
-                 "not turned so its handle is on top.")
-    return text
+    """The Mug-Pour demonstrations' pour side in words (empty for the default)."""
+    if not cfg.pour_key():
+        return ""
+    return " **Pour side: towards the manipulator's initial position** (demonstrations and oracle), not away from the target's handle."
 
 
 def _test_objects_text(cfg: BenchConfig) -> str:
@@ -946,10 +936,6 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="the side of the target that the demonstrations and the test oracle pour from: "
                                  "away_from_handle (opposite its handle, a semantic part; default) or "
                                  "toward_manipulator (the side facing the manipulator's initial position)")
-        parser.add_argument("--pour-spin", choices=POUR_SPINS, default=DEFAULT_POUR_SPIN,
-                            help="how the demonstrations and the test oracle turn the manipulator about its own "
-                                 "axis: handle_up (its handle on top, opposite the lip it pours over; default) or "
-                                 "kept (its initial spin: the demonstrated motion only swings its axis)")
     parser.add_argument("--test-objects", choices=tuple(TEST_OBJECTS), default="novel",
                         help="novel: the test family's pairs (the benchmark, default); training: the training "
                              "family's pairs in new scenes (new poses and views), to tell a failure across views "
@@ -1013,7 +999,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach, "pour_spin": ns.pour_spin}))
+                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
     return cfg, Path(ns.out)
 
 

@@ -18,9 +18,6 @@ import importlib
 #: here, not in ``demos``, so a command can offer the choices without importing the simulator
 POUR_APPROACHES = ("away_from_handle", "toward_manipulator")
 DEFAULT_POUR_APPROACH = POUR_APPROACHES[0]
-#: ``DemoConfig.pour_spin``: how a pouring pose turns the manipulator about its own axis (see :mod:`~semcorr.sim.demos`)
-POUR_SPINS = ("handle_up", "kept")
-DEFAULT_POUR_SPIN = POUR_SPINS[0]
 #: ``DemoConfig.rack_placement``: where a rack stands in a scene
 RACK_PLACEMENTS = ("random", "fixed")
 
@@ -41,4 +38,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'semcorr.sim' has no attribute {name!r}")
 
 
-__all__ = sorted([*_EXPORTS, "POUR_APPROACHES", "DEFAULT_POUR_APPROACH", "POUR_SPINS", "DEFAULT_POUR_SPIN", "RACK_PLACEMENTS"])
+__all__ = sorted([*_EXPORTS, "POUR_APPROACHES", "DEFAULT_POUR_APPROACH", "RACK_PLACEMENTS"])

@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from semcorr.sim import DEFAULT_POUR_APPROACH, DEFAULT_POUR_SPIN, POUR_APPROACHES, POUR_SPINS, RACK_PLACEMENTS
+from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 from semcorr.sim.assets import ObjectAsset, generate_mug, generate_rack, rack_params
 from semcorr.sim.oracle import hang_pose, pour_pose
 from semcorr.sim.world import Camera, RenderResult, SimWorld
@@ -52,11 +52,6 @@ class DemoConfig:
     #: without handle geometry fall back to the next) or ``"toward_manipulator"`` (the side facing A's
     #: initial position, which depends on the layout only)
     pour_approach: str = DEFAULT_POUR_APPROACH
-    #: how the pouring pose turns A about its own axis: ``"handle_up"`` (its handle on the upper side,
-    #: opposite the lip it pours over, as a hand holding the handle would) or ``"kept"`` (A keeps its
-    #: initial spin: the demonstrated motion only swings A's axis, so it does not depend on where the
-    #: handle points, which a single view often hides; A is then lifted so its handle, too, clears B's rim)
-    pour_spin: str = DEFAULT_POUR_SPIN
     #: where a rack stands: ``"random"`` (random table position and yaw, like a mug) or ``"fixed"``
     #: (the Mug-Rack setting of TAX-Pose / NDF: the rack always stands at ``rack_xy`` with its first peg
     #: pointing along ``rack_peg_azimuth_deg``, about +z from +x; only the mug's pose varies)
@@ -156,12 +151,7 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     extra = {}
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
-        if cfg.pour_spin not in POUR_SPINS:
-            raise ValueError(f"DemoConfig.pour_spin must be one of {POUR_SPINS}, got {cfg.pour_spin!r}")
-        kept = cfg.pour_spin == "kept"
-        T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach),
-                           keep_spin_from=T_a if kept else None,
-                           lowest_points=_mesh_vertices(str(a.mesh_path)) if kept else None)
+        T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
     else:
         peg = int(rng.integers(len(rack.pegs)))
         T_goal = hang_pose(a, rack, T_b, peg=peg)

@@ -4,9 +4,6 @@
   mouth faces away from the handle (−x side goes down); it is yawed so the pour direction points along
   ``approach_yaw`` in the target's frame, and translated so its mouth's centre lies ``mouth_offset`` m
   before the target's axis (towards A) at ``clearance`` m above the target's rim (A's lowest point).
-  Given A's initial pose (``keep_spin_from``), it instead keeps A's spin about its own axis: the goal is
-  A's initial rotation followed by the shortest rotation that takes its axis to the tilted axis, so
-  the motion from the initial pose depends on where A's axis is and not on where its handle points.
 * Hanging (:func:`hang_pose`): A's handle opening axis (+y) is aligned with a peg, the opening threaded onto
   the peg ``post_clearance`` m beyond A's body radius from the post, rotated about the peg so A's centre of
   mass hangs below the opening, and the opening's far edge rests ``gap`` m above the peg.
@@ -42,24 +39,16 @@ def rim_points(geom: MugGeometry, n: int = 64) -> np.ndarray:
 
 def pour_pose(mug_a: ObjectAsset, mug_b: ObjectAsset, T_world_from_b: np.ndarray, *, tilt_deg: float = 115.0,
               approach_yaw: float = 0.0, clearance: float = 0.008, mouth_offset: float = 0.005,
-              lowest_points: np.ndarray | None = None, keep_spin_from: np.ndarray | None = None) -> np.ndarray:
+              lowest_points: np.ndarray | None = None) -> np.ndarray:
     """(4, 4) T_world_from_a at which A pours into B (see the module docstring).
 
     ``approach_yaw`` (rad, about B's z): direction from B's axis towards A's body. ``lowest_points``: (N, 3)
-    points of A (mug frame) used to find its lowest point after tilting (default: its rim and body corners;
-    pass all of A's vertices when the handle may end up below the rim, as it can with ``keep_spin_from``).
-    ``keep_spin_from``: (4, 4) T_world_from_a of A's initial pose, to keep its spin (module docstring);
-    None turns A so its handle lies on the upper side, opposite the lip it pours over.
+    points of A (mug frame) used to find its lowest point after tilting (default: its rim and body corners).
     """
     ga, gb = mug_a.require_geometry("pour_pose"), mug_b.require_geometry("pour_pose")
     # tilt about y: A's mouth turns to face world −x (its −x lip lowest) and its body lies on the +x side
-    # of the mouth (the handle, at +x, on top); the yaw then turns the body towards ``approach_yaw``
+    # of the mouth; the yaw then turns the body towards ``approach_yaw``
     R = _rot("z", approach_yaw) @ _rot("y", -np.deg2rad(tilt_deg))
-    if keep_spin_from is not None:  # the same axis, reached from A's initial rotation by the shortest turn
-        R_b, R_start = np.asarray(T_world_from_b)[:3, :3], np.asarray(keep_spin_from)[:3, :3]
-        axis_goal, axis_start = R_b @ R[:, 2], R_start[:, 2]
-        swing = Rotation.align_vectors(axis_goal[None], axis_start[None])[0].as_matrix()
-        R = R_b.T @ swing @ R_start
     if lowest_points is None:
         r0 = ga.inner_radius_bottom + (ga.outer_radius_top - ga.inner_radius_top)
         a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
