@@ -235,6 +235,8 @@ def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
     assert module.hparams.yaw_frame == "layout"
     with pytest.raises(SystemExit):
         _parse("mug-pour", ["--out", str(tmp_path), "--yaw-frame", "camera"])
+    with pytest.raises(ValueError, match="yaw_frame must be one of"):
+        OneShotConfig(yaw_frame="camera")
 
 
 def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, YAWS_HELP, check_objects,
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, YAW_FRAMES, YAWS_HELP, check_objects,
                               check_yaws, first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
@@ -82,6 +82,8 @@ class OneShotConfig:
         if self.novel_roi not in (None, "matcher", "oracle", "whole"):
             raise ValueError(f"novel_roi must be 'matcher', 'oracle' or 'whole', got {self.novel_roi!r}")
         first_regions(self.objects, self.novel_roi)  # a whole-object model with a region source: ValueError
+        if self.yaw_frame not in YAW_FRAMES:
+            raise ValueError(f"OneShotConfig: yaw_frame must be one of {YAW_FRAMES}, got {self.yaw_frame!r}")
 
     @property
     def first_regions(self) -> str:

@@ -181,7 +181,8 @@ class CrossPoseModule(L.LightningModule):
         ``yaws`` > 1 is test-time augmentation: both clouds are also turned about the up axis through B's
         centroid by 360°/``yaws`` steps (the training's scene-yaw augmentation makes every yaw a valid
         input), each prediction is turned back, and the ``yaws`` estimates are merged by
-        :func:`~semcorr.geometry.consensus_transform` on A's points. It costs ``yaws`` forward passes."""
+        :func:`~semcorr.geometry.consensus_transform` on A's points. It costs ``yaws`` forward passes. A module
+        with ``yaw_frame="layout"`` makes one: its turned copies would all normalise to the same input."""
         yaws = check_yaws(yaws, "predict_transform: yaws")
         if self.hparams.yaw_frame == "layout":
             yaws = 1  # every turned copy would normalise to the same input
