@@ -26,6 +26,7 @@ DEFAULT_VIEW_AUGMENT = 0.5
 #: how CrossPoseModule yaws its normalised frame about the up direction: "none" keeps the input's yaw (the
 #: paper's); "layout" turns the manipulator's centroid onto +x from the manipulandum's (README)
 YAW_FRAMES = ("none", "layout")
+DEFAULT_YAW_FRAME = YAW_FRAMES[0]
 #: which clouds a cross-pose model is trained and run on: the regions of interaction (the paper's method) or
 #: the whole objects (as TAX-Pose does)
 OBJECTS = ("region", "whole")
@@ -36,6 +37,13 @@ def check_objects(objects: str, what: str) -> str:
     if objects not in OBJECTS:
         raise ValueError(f"{what}: objects must be one of {OBJECTS}, got {objects!r}")
     return objects
+
+
+def check_yaw_frame(yaw_frame: str, what: str) -> str:
+    """``yaw_frame`` when it is one of :data:`YAW_FRAMES`, else ``ValueError`` naming ``what`` (the caller)."""
+    if yaw_frame not in YAW_FRAMES:
+        raise ValueError(f"{what}: yaw_frame must be one of {YAW_FRAMES}, got {yaw_frame!r}")
+    return yaw_frame
 
 
 def first_regions(objects: str, requested: str | None = None) -> str:

@@ -269,36 +269,50 @@ def test_predict_transform_is_frame_consistent():
     np.testing.assert_allclose(T2, G @ T @ np.linalg.inv(G), atol=2e-4)  # float32 round-off
 
 
+def _untrained_yaw_module(**kwargs):
+    """A small untrained CrossPoseModule (seed 0, z up) whose residual heads are not zero, so its prediction is
+    not a plain Procrustes fit of the attention's points."""
+    from semcorr.model.module import CrossPoseModule
+
+    torch.manual_seed(0)
+    module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4,
+                             up_axis=[0.0, 0.0, 1.0], **kwargs)
+    for head in (module.model.residual_a, module.model.residual_b):
+        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    return module
+
+
+def _turned_scene(pair, k: int, i: int):
+    """(4, 4) turn by 360°·i/k about z through B's centroid, and ``predict(module, yaws)`` of ``pair`` so turned."""
+    from semcorr.geometry import yaw_transforms
+
+    pa, pb = pair.points_a.astype(np.float64), pair.points_b.astype(np.float64)
+    G = np.eye(4)
+    G[:3, 3] = pb.mean(0)
+    G = G @ yaw_transforms(k, torch.float64)[i].numpy() @ np.linalg.inv(G)
+
+    def predict(module, yaws=1):
+        return module.predict_transform((pa @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_a,
+                                        (pb @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_b, yaws=yaws)
+
+    return G, predict
+
+
 def test_yaw_augmentation_makes_the_prediction_equivariant_to_its_yaws():
     """With ``yaws=K`` the K turned predictions of a scene turned by 360°/K about the up axis through B's
     centroid are those of the unturned scene, permuted: the merged prediction turns with the scene exactly.
     A single prediction of an untrained model does not (the check is not vacuous); ``yaws=1`` is the plain
     prediction; bad values are a clear error."""
-    from semcorr.geometry import yaw_transforms
-    from semcorr.model.module import CrossPoseModule
-
-    torch.manual_seed(0)
-    module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4,
-                             up_axis=[0.0, 0.0, 1.0])
-    for head in (module.model.residual_a, module.model.residual_b):
-        torch.nn.init.normal_(head[-1].weight, std=0.1)
+    module = _untrained_yaw_module()
     pair = make_synthetic_pair(seed=7, feature_dim=4, n_points=40)
-    pa, pb = pair.points_a.astype(np.float64), pair.points_b.astype(np.float64)
-    c = pb.mean(0)
-    G = np.eye(4)
-    G[:3, 3] = c
-    G = G @ yaw_transforms(4, torch.float64)[1].numpy() @ np.linalg.inv(G)  # +90° about z through B's centroid
-
-    def turned(yaws):
-        return module.predict_transform((pa @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_a,
-                                        (pb @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_b, yaws=yaws)
+    G, predict_turned = _turned_scene(pair, 4, 1)  # +90° about z through B's centroid
 
     plain = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
     np.testing.assert_allclose(module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b,
                                                         yaws=1), plain)
-    assert np.abs(turned(1) - G @ plain @ np.linalg.inv(G)).max() > 1e-3
+    assert np.abs(predict_turned(module, 1) - G @ plain @ np.linalg.inv(G)).max() > 1e-3
     merged = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b, yaws=4)
-    np.testing.assert_allclose(turned(4), G @ merged @ np.linalg.inv(G), atol=5e-4)
+    np.testing.assert_allclose(predict_turned(module, 4), G @ merged @ np.linalg.inv(G), atol=5e-4)
     assert np.abs(merged - plain).max() > 1e-4  # the augmentation changes the estimate
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="yaws must be an integer >= 1"):
@@ -309,26 +323,15 @@ def test_layout_yaw_frame_makes_the_prediction_invariant_to_the_scene_yaw():
     """``yaw_frame="layout"``: an untrained model's single prediction turns exactly with the scene for any yaw
     about the up axis (B's centroid fixed), so test-time yaws are skipped; the default frame does not; the
     setting is saved with the module; a bad value is a clear error."""
-    from semcorr.geometry import yaw_transforms
     from semcorr.model.module import CrossPoseModule
 
     pair = make_synthetic_pair(seed=7, feature_dim=4, n_points=40)
-    pa, pb = pair.points_a.astype(np.float64), pair.points_b.astype(np.float64)
-    c = pb.mean(0)
-    G = np.eye(4)
-    G[:3, 3] = c
-    G = G @ yaw_transforms(8, torch.float64)[3].numpy() @ np.linalg.inv(G)  # +135° about z through B's centroid
+    G, predict_turned = _turned_scene(pair, 8, 3)  # +135° about z through B's centroid
     moved = {}
     for frame in ("none", "layout"):
-        torch.manual_seed(0)
-        module = CrossPoseModule(model="semcorr", model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=4,
-                                 up_axis=[0.0, 0.0, 1.0], yaw_frame=frame)
-        for head in (module.model.residual_a, module.model.residual_b):
-            torch.nn.init.normal_(head[-1].weight, std=0.1)
+        module = _untrained_yaw_module(yaw_frame=frame)
         plain = module.predict_transform(pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
-        turned = module.predict_transform((pa @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_a,
-                                          (pb @ G[:3, :3].T + G[:3, 3]).astype(np.float32), pair.feats_b)
-        moved[frame] = np.abs(turned - G @ plain @ np.linalg.inv(G)).max()
+        moved[frame] = np.abs(predict_turned(module) - G @ plain @ np.linalg.inv(G)).max()
         if frame == "layout":
             assert module.hparams.yaw_frame == "layout"
             np.testing.assert_allclose(module.predict_transform(pair.points_a, pair.feats_a, pair.points_b,

@@ -37,8 +37,8 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAW_FRAMES, YAWS_HELP, check_yaws,
-                              reestimate_rounds)
+                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP,
+                              check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 
@@ -106,7 +106,7 @@ class Profile:
     #: training-time scale augmentation of the whole scene (CrossPoseDataset.scale_augment; 0 = off)
     scale_augment: float = 0.0
     #: how every model's normalised input frame is yawed (CrossPoseModule.yaw_frame; "none" = the paper's)
-    yaw_frame: str = "none"
+    yaw_frame: str = DEFAULT_YAW_FRAME
     #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
     model_kwargs: dict = field(default_factory=lambda: {
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
@@ -207,7 +207,7 @@ class BenchConfig:
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
-            **({"yaw_frame": p.yaw_frame} if p.yaw_frame != "none" else {}),  # likewise
+            **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
         }
 
     def rack_key(self) -> dict[str, Any]:
@@ -701,7 +701,7 @@ def _scale_text(cfg: BenchConfig) -> str:
 
 def _yaw_frame_text(cfg: BenchConfig) -> str:
     """The models' input yaw in words (empty for the default)."""
-    if cfg.profile.yaw_frame == "none":
+    if cfg.profile.yaw_frame == DEFAULT_YAW_FRAME:
         return ""
     return ", input yaw: fixed by the layout (the manipulator's centroid on +x; test-time yaws skipped)"
 

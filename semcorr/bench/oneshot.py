@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
-                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, OBJECTS, YAW_FRAMES, YAWS_HELP, check_objects,
-                              check_yaws, first_regions, reestimate_rounds)
+                              DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, DEFAULT_YAW_FRAME, OBJECTS, YAWS_HELP,
+                              check_objects, check_yaw_frame, check_yaws, first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
 
@@ -66,7 +66,7 @@ class OneShotConfig:
     #: largest relative change of the whole scene's size in training (CrossPoseDataset.scale_augment; 0 = off)
     scale_augment: float = 0.0
     #: how the model's normalised frame is yawed (CrossPoseModule.yaw_frame): "none" or "layout"
-    yaw_frame: str = "none"
+    yaw_frame: str = DEFAULT_YAW_FRAME
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
@@ -82,8 +82,7 @@ class OneShotConfig:
         if self.novel_roi not in (None, "matcher", "oracle", "whole"):
             raise ValueError(f"novel_roi must be 'matcher', 'oracle' or 'whole', got {self.novel_roi!r}")
         first_regions(self.objects, self.novel_roi)  # a whole-object model with a region source: ValueError
-        if self.yaw_frame not in YAW_FRAMES:
-            raise ValueError(f"OneShotConfig: yaw_frame must be one of {YAW_FRAMES}, got {self.yaw_frame!r}")
+        check_yaw_frame(self.yaw_frame, "OneShotConfig")
 
     @property
     def first_regions(self) -> str:

@@ -8,7 +8,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from semcorr.defaults import YAW_FRAMES, check_objects, check_yaws
+from semcorr.defaults import check_objects, check_yaw_frame, check_yaws
 from semcorr.geometry import (consensus_transform, rotation_error_deg, rotation_to_z, transform_points, yaw_to_x,
                               yaw_transforms)
 from semcorr.model.losses import cross_pose_losses
@@ -58,8 +58,7 @@ class CrossPoseModule(L.LightningModule):
         if length_scale <= 0:
             raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
         check_objects(objects, "CrossPoseModule")
-        if yaw_frame not in YAW_FRAMES:
-            raise ValueError(f"CrossPoseModule: yaw_frame must be one of {YAW_FRAMES}, got {yaw_frame!r}")
+        check_yaw_frame(yaw_frame, "CrossPoseModule")
         self.save_hyperparameters()
         self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
         self.feature_dim = feature_dim

@@ -111,8 +111,6 @@ class _Layout:
     extra: dict
 
 
-
-
 def _approach_yaw(b: ObjectAsset, T_b: np.ndarray, xy_a, approach: str) -> float:
     """Yaw (rad, about B's z, in B's frame, as :func:`pour_pose` takes it) of the direction from B's axis
     towards A's body at the pouring pose."""
