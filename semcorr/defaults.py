@@ -5,6 +5,10 @@ DEFAULT_BACKBONE = "dinov2_vits14"
 DEFAULT_MODEL = "semcorr"
 DEFAULT_ROI_ESTIMATOR = "closest_contact"
 DEFAULT_TRACKER = "ground_truth"
+#: the contact threshold ``d_thres`` of the regions of interaction (eq 3), metres: points within it of the
+#: demonstration's closest point pair form the region. The paper found larger thresholds better with its
+#: semantic features (Fig. 5 right); `semcorr bench --d-thres` measures it here (README)
+DEFAULT_D_THRES = 0.03
 #: rounds of re-estimating a novel scene's regions of interaction at the predicted pose
 #: (semcorr.inference.reestimate_regions), by the model's input: on simulated Mug-Pour it raised the
 #: geometry-only model's success and lowered the feature model's (see the README). Both were measured with the

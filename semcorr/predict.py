@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_yaws,
                               first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
@@ -53,7 +53,8 @@ def _parser() -> argparse.ArgumentParser:
                              "(then use --reestimate N to narrow them to the regions of interaction); default: "
                              "the whole objects for a model trained on them (objects: whole), else the matcher")
     parser.add_argument("--roi-estimator", default=DEFAULT_ROI_ESTIMATOR)
-    parser.add_argument("--d-thres", type=float, default=0.03, help="contact threshold of the demo RoI, metres")
+    parser.add_argument("--d-thres", type=float, default=DEFAULT_D_THRES,
+                        help="contact threshold of the demo RoI, metres")
     parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement (default on)")

@@ -239,6 +239,35 @@ def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
         OneShotConfig(yaw_frame="camera")
 
 
+def test_d_thres_sets_every_region_of_interaction(tmp_path, capsys):
+    """``--d-thres M`` is the contact threshold of the regions (eq 3): it retrains the methods (training key),
+    widens the demonstration's regions and the oracle's, and is named in the report; the default leaves every
+    key as it was; a threshold that is not a positive distance fails with the flag's name."""
+    from semcorr.bench.mug import Workspace, _d_thres_text, _parse, main
+    from semcorr.defaults import DEFAULT_D_THRES
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    wide, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--d-thres", "0.06"])
+    assert plain.d_thres == DEFAULT_D_THRES and _d_thres_text(plain) == ""
+    assert plain.train_key("semcorr")["roi"][1] == DEFAULT_D_THRES  # the key earlier records were written with
+    for method in ("semcorr", "semcorr-nosem", "taxpose-roi"):
+        assert wide.train_key(method) != plain.train_key(method)
+        assert wide.train_key(method)["roi"][1] == 0.06
+    assert "6 cm" in _d_thres_text(wide)
+    narrow_ws, wide_ws = Workspace(plain, tmp_path / "a"), Workspace(wide, tmp_path / "b")
+    assert wide_ws.roi_estimator.d_thres == 0.06
+    narrow, broad = narrow_ws.roi(0), wide_ws.roi(0)
+    assert broad.d_thres == 0.06 and narrow.d_thres == DEFAULT_D_THRES
+    for obj in ("mask_a", "mask_b"):
+        small, large = getattr(narrow, obj), getattr(broad, obj)
+        assert large.sum() > 1.5 * small.sum() and (small & ~large).sum() == 0  # the wider region contains the other
+    assert wide_ws.regions(0, 0, "oracle").mask_b.sum() > narrow_ws.regions(0, 0, "oracle").mask_b.sum()
+    for bad in ("0", "-0.02", "nan"):
+        assert main(["--profile", "smoke", "--out", str(tmp_path / "x"), "--d-thres", bad]) == 2
+        assert "--d-thres must be a positive distance in metres" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
 def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
     """``--pour-approach toward_manipulator`` changes the demonstrated goal (and so every method's training key
     and the oracle), not the first frame; the default leaves every key as it was and the report silent."""

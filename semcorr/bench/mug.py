@@ -36,7 +36,7 @@ import numpy as np
 
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP,
                               check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
@@ -146,7 +146,8 @@ class BenchConfig:
     reestimate: int | None = None
     novel_roi: str = "matcher"
     roi_estimator: str = "closest_contact"
-    d_thres: float = 0.03
+    #: contact threshold of every region of interaction (eq 3), metres: a training setting of the region methods
+    d_thres: float = DEFAULT_D_THRES
     tracker: str = "ground_truth"
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
     #: Mug-Rack: where the rack stands in every scene (``semcorr.sim.DemoConfig.rack_placement``)
@@ -706,6 +707,13 @@ def _yaw_frame_text(cfg: BenchConfig) -> str:
     return ", input yaw: fixed by the layout (the manipulator's centroid on +x; test-time yaws skipped)"
 
 
+def _d_thres_text(cfg: BenchConfig) -> str:
+    """The regions' contact threshold in words (empty for the default)."""
+    if cfg.d_thres == DEFAULT_D_THRES:
+        return ""
+    return f", contact threshold: {100 * cfg.d_thres:g} cm (default {100 * DEFAULT_D_THRES:g} cm)"
+
+
 def _normals_text(cfg: BenchConfig) -> str:
     """Our model's normal inputs in words (empty when off)."""
     k = cfg.profile.model_kwargs.get("semcorr", {}).get("normals_k", 0)
@@ -724,7 +732,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -919,6 +927,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--scale-augment", type=float, default=None, metavar="A",
                         help="training-time scale augmentation: the whole scene is scaled by a factor log-uniform "
                              "in [1/(1+A), 1+A] (default: the profile's, 0 = off)")
+    parser.add_argument("--d-thres", type=float, default=DEFAULT_D_THRES, metavar="M",
+                        help="contact threshold of the regions of interaction (eq 3), metres: the demonstrations' "
+                             f"regions, the test regions' re-estimation and the oracle regions (default "
+                             f"{DEFAULT_D_THRES}); retrains the region methods (semcorr, semcorr-nosem, taxpose-roi)")
     parser.add_argument("--yaw-frame", choices=YAW_FRAMES, default=None,
                         help="the yaw of every model's normalised input frame: none (the input's, as in the paper; "
                              "default) or layout (turned so the manipulator's centroid lies along +x from the "
@@ -953,6 +965,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     if ns.reestimate is not None and ns.reestimate < 0:
         raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
     check_yaws(ns.yaws, "--yaws")
+    if not (np.isfinite(ns.d_thres) and ns.d_thres > 0):
+        raise ValueError(f"--d-thres must be a positive distance in metres (e.g. 0.06 for 6 cm), got {ns.d_thres}")
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
         raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
     profile = replace(PROFILES[ns.profile])
@@ -999,7 +1013,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
+                      novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
     return cfg, Path(ns.out)
 
 

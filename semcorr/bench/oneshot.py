@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_MODEL, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS,
                               DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT, DEFAULT_YAW_FRAME, OBJECTS, YAWS_HELP,
                               check_objects, check_yaw_frame, check_yaws, first_regions, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
@@ -38,7 +38,7 @@ class OneShotConfig:
     backbone: str = DEFAULT_BACKBONE
     model: str = DEFAULT_MODEL
     roi_estimator: str = DEFAULT_ROI_ESTIMATOR
-    d_thres: float = 0.03
+    d_thres: float = DEFAULT_D_THRES
     tracker: str = DEFAULT_TRACKER
     part_matcher: str = "affcorrs"
     #: feed the backbone's features to the cross-pose model (the paper's semantic input); False (default) = the
