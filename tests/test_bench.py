@@ -59,6 +59,8 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert 0.0 <= results["oracle"]["mean"] <= 1.0 and len(results["oracle"]["per_pair"]) == 2
     assert results["oracle"]["mean"] > 0.5  # the scripted pour works
     assert results["runs"] == {"trained": 2, "checkpoints_reused": 0, "resumed": 0}
+    assert results["d_thres"] == 0.03 and results["yaw_frame"] == "none"
+    assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
     assert "`semcorr` oracle regions; `taxpose` whole objects" in md

@@ -722,11 +722,6 @@ def _normals_text(cfg: BenchConfig) -> str:
 
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     paper = PAPER.get(f"{cfg.task}/{cfg.setting}", {})
     cols = [str(k) for k in cfg.shots]
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
@@ -748,27 +743,42 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines += _by_object_lines(results)
     lines += _diagnostics_lines(cfg, results)
     atomic_write_text(out / "results.md", "\n".join(lines))
+    curves = {METHODS[m].label: [(int(k), res["shots"][k]) for k in cols if k in res["shots"]]
+              for m, res in results["methods"].items()}
+    plot_success(curves, "number of demonstrations", f"{cfg.task} ({cfg.setting})", out / "success_vs_shots.png")
 
-    fig, ax = plt.subplots(figsize=(5, 3.6))
-    for method, res in results["methods"].items():
-        ks = [int(k) for k in cols if k in res["shots"]]
-        mean = np.array([res["shots"][str(k)]["mean"] for k in ks])
-        err = np.array([res["shots"][str(k)]["stderr"] for k in ks])
-        line, = ax.plot(ks, 100 * mean, marker="o", label=METHODS[method].label)
-        ax.fill_between(ks, 100 * (mean - err), 100 * (mean + err), color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("number of demonstrations")
-    ax.set_ylabel("success rate (%)")
-    ax.set_xticks([int(k) for k in cols])
-    ax.set_ylim(0, 100)
-    ax.set_title(f"{cfg.task} ({cfg.setting})")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+
+def plot_success(curves: dict[str, list[tuple[float, dict[str, float]]]], xlabel: str, title: str,
+                 path: Path) -> None:
+    """A success-rate figure with standard-error bands (as the paper's Fig. 5), written atomically as PNG.
+
+    ``curves``: label → [(x, summary)], ``summary`` as :func:`summarise` gives it (success as a fraction 0–1);
+    the x values are the ticks."""
     import io
 
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for label, points in curves.items():
+        xs = [x for x, _ in points]
+        mean = np.array([s["mean"] for _, s in points])
+        err = np.array([s["stderr"] for _, s in points])
+        line, = ax.plot(xs, 100 * mean, marker="o", label=label)
+        ax.fill_between(xs, 100 * (mean - err), 100 * (mean + err), color=line.get_color(), alpha=0.2)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("success rate (%)")
+    ax.set_xticks(sorted({x for points in curves.values() for x, _ in points}))
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120)
     plt.close(fig)
-    atomic_write_bytes(out / "success_vs_shots.png", buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def _record_path(out: Path, method: str, shots: int, seed: int) -> Path:
@@ -872,6 +882,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
+        "d_thres": cfg.d_thres, "yaw_frame": cfg.profile.yaw_frame,
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         **cfg.pour_key(),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
