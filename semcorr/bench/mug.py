@@ -941,7 +941,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--d-thres", type=float, default=DEFAULT_D_THRES, metavar="M",
                         help="contact threshold of the regions of interaction (eq 3), metres: the demonstrations' "
                              f"regions, the test regions' re-estimation and the oracle regions (default "
-                             f"{DEFAULT_D_THRES}); retrains the region methods (semcorr, semcorr-nosem, taxpose-roi)")
+                             f"{DEFAULT_D_THRES}); a training setting, used by the region methods (semcorr, semcorr-nosem, "
+                             "taxpose-roi): run it with those, as the whole-object ones are retrained too")
     parser.add_argument("--yaw-frame", choices=YAW_FRAMES, default=None,
                         help="the yaw of every model's normalised input frame: none (the input's, as in the paper; "
                              "default) or layout (turned so the manipulator's centroid lies along +x from the "
