@@ -24,9 +24,10 @@ from typing import Any
 from semcorr.bench.mug import METHODS, plot_success
 from semcorr.paths import atomic_write_text
 
-#: what results.json records besides the threshold and the outcomes: the runs must agree on these
-SAME = ("task", "setting", "backbone", "profile", "quick", "refine", "yaws", "novel_roi", "test_objects",
-        "part_matcher", "steps", "n_test_pairs", "rack", "pour_approach", "yaw_frame")
+#: the fields of results.json that are not settings: the outcomes, the threshold itself, and the training
+#: pairs (compared at the chosen shots only). The runs must agree on every other field, so a setting the
+#: bench records later is compared too
+NOT_SETTINGS = {"methods", "diagnostics", "train_pairs", "by_object", "oracle", "runs", "seconds", "d_thres"}
 
 
 def load_run(folder: Path) -> dict[str, Any]:
@@ -44,6 +45,14 @@ def load_run(folder: Path) -> dict[str, Any]:
     return results
 
 
+def settings(results: dict[str, Any], methods: list[str]) -> dict[str, Any]:
+    """The fields of a run's ``results.json`` that the comparison holds fixed: all but :data:`NOT_SETTINGS`,
+    with the re-estimation rounds of ``methods`` only."""
+    fixed = {k: v for k, v in results.items() if k not in NOT_SETTINGS}
+    fixed["reestimate"] = {m: results.get("reestimate", {}).get(m) for m in methods}
+    return fixed
+
+
 def collect(folders: list[Path], shots: int, methods: list[str] | None = None) -> dict[str, Any]:
     """Success at ``shots`` shots per method and threshold over the bench runs in ``folders``.
 
@@ -57,11 +66,13 @@ def collect(folders: list[Path], shots: int, methods: list[str] | None = None) -
         methods = [m for m in first["methods"] if all(m in r["methods"] for _, r in runs)]
         if not methods:
             raise ValueError("the runs have no method in common; pass --methods")
+    base = settings(first, methods)
     for folder, results in runs:
-        for key in SAME:
-            if results.get(key) != first.get(key):
-                raise ValueError(f"{folder / 'results.json'}: {key} is {results.get(key)!r}, but "
-                                 f"{first_folder / 'results.json'} has {first.get(key)!r}; the runs may differ in "
+        mine = settings(results, methods)
+        for key in sorted(mine.keys() | base.keys()):
+            if mine.get(key) != base.get(key):
+                raise ValueError(f"{folder / 'results.json'}: {key} is {mine.get(key)!r}, but "
+                                 f"{first_folder / 'results.json'} has {base.get(key)!r}; the runs may differ in "
                                  "--d-thres only")
         for m in methods:
             if str(shots) not in results["methods"].get(m, {}).get("shots", {}):

@@ -37,8 +37,8 @@ import numpy as np
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP,
-                              check_yaws, reestimate_rounds)
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT,
+                              DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_yaws, reestimate_rounds)
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 
@@ -145,10 +145,10 @@ class BenchConfig:
     #: re-estimation rounds for every method; None = each method's default (semcorr.defaults.reestimate_rounds)
     reestimate: int | None = None
     novel_roi: str = "matcher"
-    roi_estimator: str = "closest_contact"
+    roi_estimator: str = DEFAULT_ROI_ESTIMATOR
     #: contact threshold of every region of interaction (eq 3), metres: a training setting of the region methods
     d_thres: float = DEFAULT_D_THRES
-    tracker: str = "ground_truth"
+    tracker: str = DEFAULT_TRACKER
     n_pictures: int = 3  # prediction pictures per (method, shots) for seed 0
     #: Mug-Rack: where the rack stands in every scene (``semcorr.sim.DemoConfig.rack_placement``)
     rack_placement: str = "fixed"
