@@ -9,8 +9,8 @@
 Writes ``OUT/contact_threshold.json`` (``{"task", "setting", "shots", "runs", "methods": {METHOD: [{"d_thres",
 "mean", "stderr", "per_seed"}, ...]}}``: thresholds in metres, success as a fraction 0–1, the runs in order of
 their threshold) and ``OUT/success_vs_threshold.png`` (mean ± standard error over seeds). The runs must agree
-on everything else their ``results.json`` records (task, setting, backbone, steps, test and training pairs,
-test-time settings), and each must have its own threshold.
+on everything else their ``results.json`` records (task, setting, backbone, steps, the other training settings,
+test and training pairs, test-time settings), and each must have its own threshold.
 """
 
 from __future__ import annotations
@@ -39,9 +39,10 @@ def load_run(folder: Path) -> dict[str, Any]:
         results = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON ({exc})") from None
-    if "d_thres" not in results:
-        raise ValueError(f"{path}: has no 'd_thres' (written by an earlier version); run the same `semcorr bench` "
-                         "command again on this folder (finished runs are not redone) to rewrite it")
+    for needed in ("d_thres", "training"):
+        if needed not in results:
+            raise ValueError(f"{path}: has no {needed!r} (written by an earlier version); run the same `semcorr "
+                             "bench` command again on this folder (finished runs are not redone) to rewrite it")
     return results
 
 

@@ -60,6 +60,9 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
     assert results["oracle"]["mean"] > 0.5  # the scripted pour works
     assert results["runs"] == {"trained": 2, "checkpoints_reused": 0, "resumed": 0}
     assert results["d_thres"] == 0.03 and results["yaw_frame"] == "none"
+    assert results["training"] == {"batch_size": 2, "num_points": 64, "lr": 1e-4, "view_augment": 0.5,
+                                   "scale_augment": 0.0, "model_kwargs": {"semcorr": {"emb_dim": 32, "ff_dim": 64},
+                                   "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64}}}
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md

@@ -23,7 +23,8 @@ def _run(folder: Path, d_thres: float, per_seed: dict[str, list[float]], **chang
     results = {"task": "mug-pour", "setting": "upright", "backbone": "dinov2_vits14", "profile": "cpu",
                "quick": False, "refine": True, "yaws": 8, "novel_roi": "matcher", "test_objects": "novel",
                "part_matcher": "affcorrs", "steps": 1000, "n_test_pairs": 25, "d_thres": d_thres,
-               "yaw_frame": "none", "methods": methods, "train_pairs": {"1": [[13], [12]]}, **changes}
+               "yaw_frame": "none", "training": {"lr": 1e-4, "view_augment": 0.5, "model_kwargs": {}},
+               "methods": methods, "train_pairs": {"1": [[13], [12]]}, **changes}
     folder.mkdir(parents=True)
     (folder / "results.json").write_text(json.dumps(results))
     return folder
@@ -49,20 +50,28 @@ def test_runs_are_ordered_by_threshold_and_written(tmp_path, script, capsys):
 
 @pytest.mark.parametrize("case, message", [
     ("other_steps", "steps is 3000"),
+    ("other_view_augment", "training is {'lr': 0.0001, 'view_augment': 0.9"),
     ("same_threshold", "same contact threshold"),
     ("other_pairs", "other 1-shot training pairs"),
     ("old_results", "has no 'd_thres'"),
+    ("no_training", "has no 'training'"),
     ("no_results", "no such file"),
 ])
 def test_runs_that_differ_in_more_than_the_threshold_are_refused(tmp_path, script, capsys, case, message):
     a = _run(tmp_path / "a", 0.03, {"semcorr": [0.5]})
     second = {"other_steps": dict(d_thres=0.06, steps=3000), "same_threshold": dict(d_thres=0.03),
+              "other_view_augment": dict(d_thres=0.06, training={"lr": 1e-4, "view_augment": 0.9, "model_kwargs": {}}),
               "other_pairs": dict(d_thres=0.06, train_pairs={"1": [[4], [9]]}),
-              "old_results": dict(d_thres=0.06), "no_results": dict(d_thres=0.06)}[case]
+              "old_results": dict(d_thres=0.06), "no_training": dict(d_thres=0.06),
+              "no_results": dict(d_thres=0.06)}[case]
     b = _run(tmp_path / "b", per_seed={"semcorr": [0.6]}, **second)
     if case == "old_results":
         results = json.loads((b / "results.json").read_text())
         del results["d_thres"]
+        (b / "results.json").write_text(json.dumps(results))
+    if case == "no_training":
+        results = json.loads((b / "results.json").read_text())
+        del results["training"]
         (b / "results.json").write_text(json.dumps(results))
     if case == "no_results":
         (b / "results.json").unlink()

@@ -211,6 +211,13 @@ class BenchConfig:
             **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
         }
 
+    def training_settings(self) -> dict[str, Any]:
+        """The training settings every method of the run shares, besides the steps and the contact threshold
+        (``results.json``'s ``training``): so runs can be told apart by them without their per-seed records."""
+        p = self.profile
+        return {"batch_size": p.batch_size, "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment,
+                "scale_augment": p.scale_augment, "model_kwargs": p.model_kwargs}
+
     def rack_key(self) -> dict[str, Any]:
         """What the rack scenes depend on (empty for Mug-Pour)."""
         if self.task != "mug-rack":
@@ -882,7 +889,7 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
-        "d_thres": cfg.d_thres, "yaw_frame": cfg.profile.yaw_frame,
+        "d_thres": cfg.d_thres, "yaw_frame": cfg.profile.yaw_frame, "training": cfg.training_settings(),
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
         **cfg.pour_key(),
         "methods": {m: {"shots": {k: summarise(v) for k, v in by_k.items()}} for m, by_k in results.items()},
