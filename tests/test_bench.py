@@ -391,3 +391,91 @@ def test_test_objects_training_gives_new_scenes_of_the_training_pairs(tmp_path):
     assert all("test" in a.name for a, _ in Workspace(novel, tmp_path / "ws2").test_pool)
     with pytest.raises(ValueError, match="test_objects must be one of"):
         BenchConfig(task="mug-rack", test_objects="train")
+
+
+def _user_objects_file(folder, names=("my_cup", "my_jug"), **changes):
+    """A user objects file naming generated test-family mugs' files (their mesh, texture, parts and geometry)."""
+    from semcorr.sim import generate_mugs
+
+    entries = [{"path": str(m.mesh_path), "name": n, "texture": str(m.texture_path), "parts": str(m.parts_path),
+                "geometry": m.geometry.to_json()} for m, n in zip(generate_mugs("test", len(names), seed=0), names)]
+    entries[0].update(changes)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "objects.json"
+    path.write_text(json.dumps({"objects": entries}))
+    return path
+
+
+@pytest.mark.slow
+def test_user_objects_are_the_test_pool(tmp_path, capsys):
+    """``--test-objects FILE.json``: the user's mugs, every ordered pair for Mug-Pour (at most the profile's
+    test pairs), each with the rack for Mug-Rack; scored against the oracle their geometry defines."""
+    from semcorr.bench.mug import Workspace, _parse
+
+    spec = _user_objects_file(tmp_path / "mine")
+    out = tmp_path / "bench"
+    assert main(["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--novel-roi", "oracle",
+                 "--methods", "semcorr-whole", "--test-objects", str(spec), "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["test_objects"] == str(spec.resolve()) and results["n_test_pairs"] == 2
+    assert set(results["by_object"]["oracle"]["manipulator"]) == {"my_cup"}  # pairs 0, 1: (cup, cup), (cup, jug)
+    assert set(results["by_object"]["oracle"]["manipulandum"]) == {"my_cup", "my_jug"}
+    assert results["oracle"]["mean"] > 0.8  # the oracle of the user's geometry pours
+    assert "the user's mugs of" in (out / "results.md").read_text()
+    rack, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects", str(spec)])
+    ws = Workspace(rack, tmp_path / "r")
+    assert [(a.name, b.kind) for a, b in ws.test_pool] == [("my_cup", "rack"), ("my_jug", "rack")]
+    # editing the file (here: a name) gives the records a new key, so they are evaluated again
+    before = rack.run_key("semcorr-whole")
+    _user_objects_file(tmp_path / "mine", names=("my_cup", "my_bowl"))
+    assert _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects",
+                               str(spec)])[0].run_key("semcorr-whole") != before
+
+
+@pytest.mark.parametrize("case, message", [
+    ("no_file", "does not exist; give a JSON file"),
+    ("not_json", "not valid JSON"),
+    ("no_objects", 'expected {"objects": [ENTRY, ...]}'),
+    ("missing_mesh", "objects[0].path: "),
+    ("wrong_suffix", "must be an .obj or .urdf file"),
+    ("no_geometry", "objects[0].geometry: missing; the oracle pose and the evaluators need"),
+    ("missing_field", "objects[0].geometry: missing ['mass']"),
+    ("bad_value", "expected 0 <= floor_height < rim_height"),
+    ("unknown_field", "unknown field(s) ['colour']"),
+    ("same_name", "'my_cup' is also the name of objects[0]"),
+    ("not_a_file_kind", "or the path of a user objects .json file"),
+])
+def test_bad_user_objects_files_are_clear_errors(tmp_path, capsys, case, message):
+    spec = _user_objects_file(tmp_path / "mine")
+    entries = json.loads(spec.read_text())["objects"]
+    geometry = dict(entries[0]["geometry"])
+    if case == "no_file":
+        spec = tmp_path / "nope.json"
+    elif case == "not_json":
+        spec.write_text("{objects: [")
+    elif case == "no_objects":
+        spec.write_text(json.dumps({"objects": []}))
+    elif case == "missing_mesh":
+        spec = _user_objects_file(tmp_path / "mine", path=str(tmp_path / "gone.obj"))
+    elif case == "wrong_suffix":
+        (tmp_path / "mesh.stl").write_text("solid")
+        spec = _user_objects_file(tmp_path / "mine", path=str(tmp_path / "mesh.stl"))
+    elif case == "no_geometry":
+        spec = _user_objects_file(tmp_path / "mine", geometry=None)
+    elif case == "missing_field":
+        spec = _user_objects_file(tmp_path / "mine", geometry={k: v for k, v in geometry.items() if k != "mass"})
+    elif case == "bad_value":
+        spec = _user_objects_file(tmp_path / "mine", geometry={**geometry, "floor_height": 0.5})
+    elif case == "unknown_field":
+        spec = _user_objects_file(tmp_path / "mine", colour="red")
+    elif case == "same_name":
+        spec = _user_objects_file(tmp_path / "mine", names=("my_cup", "my_cup"))
+    elif case == "not_a_file_kind":
+        spec = tmp_path / "objects.yaml"
+    out = tmp_path / "bench"
+    assert main(["bench", "mug-pour", "--profile", "smoke", "--test-objects", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err
+    if case not in ("not_a_file_kind",):
+        assert str(spec.name) in err  # the file is named
+    assert not out.exists()  # refused before anything is written

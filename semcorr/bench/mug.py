@@ -125,7 +125,8 @@ PROFILES: dict[str, Profile] = {
 }
 
 
-#: ``BenchConfig.test_objects`` → the asset family its test pool is drawn from
+#: ``BenchConfig.test_objects`` → the asset family its test pool is drawn from (any other value is the path of a
+#: user objects file, :func:`semcorr.sim.assets.read_user_objects`)
 TEST_OBJECTS = {"novel": "test", "training": "train"}
 
 
@@ -158,14 +159,29 @@ class BenchConfig:
     jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
-    #: generalise across views apart from a failure to transfer to new objects
+    #: generalise across views apart from a failure to transfer to new objects; or the path of a JSON file of
+    #: the user's own mugs (:func:`semcorr.sim.assets.read_user_objects`): their ordered pairs (Mug-Pour) or
+    #: each mug with the rack (Mug-Rack) are the test pool
     test_objects: str = "novel"
+    #: the number of mugs in the user objects file (0 otherwise); set from the file
+    n_user_objects: int = field(default=0, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.pour_approach not in POUR_APPROACHES:
             raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
         if self.test_objects not in TEST_OBJECTS:
-            raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)}, got {self.test_objects!r}")
+            if not self.test_objects.lower().endswith(".json"):
+                raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)} or the path of a "
+                                 f"user objects .json file, got {self.test_objects!r}")
+            from semcorr.sim.assets import read_user_objects
+
+            self.test_objects = str(Path(self.test_objects).resolve())
+            self.n_user_objects = len(read_user_objects(self.test_objects))  # checked before any simulation
+
+    @property
+    def user_objects(self) -> bool:
+        """Whether the test objects are the user's (a user objects file)."""
+        return self.test_objects not in TEST_OBJECTS
 
     def region_source(self, method: str) -> str:
         """Where ``method``'s test regions come from: ``"whole"`` for a whole-object method, else
@@ -188,8 +204,15 @@ class BenchConfig:
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
             **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
-            **({"test_objects": self.test_objects} if self.test_objects != "novel" else {}),
+            **({"test_objects": self._test_objects_key()} if self.test_objects != "novel" else {}),
         }
+
+    def _test_objects_key(self) -> str | dict[str, str]:
+        if not self.user_objects:
+            return self.test_objects
+        from semcorr.sim.assets import user_objects_digest
+
+        return {"file": self.test_objects, "sha256": user_objects_digest(self.test_objects)}
 
     def train_key(self, method: str) -> dict[str, Any]:
         """What a (method, shots, seed) model depends on besides shots and seed: a finished run whose record
@@ -234,6 +257,8 @@ class BenchConfig:
 
     def test_indices(self) -> list[int]:
         n = self.profile.n_test_pairs
+        if self.user_objects and self.task == "mug-pour":  # every ordered pair of the user's mugs, at most n
+            n = min(n, self.n_user_objects ** 2)
         if self.quick and n > 5:
             return sorted(int(i) for i in np.random.default_rng(0).choice(n, 5, replace=False))
         return list(range(n))
@@ -260,13 +285,14 @@ class Workspace:
         self.roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
         self.tracker = create_tracker(cfg.tracker)
         self.train_pool = self._pool("train")[: cfg.profile.n_train_pairs]
-        self.test_pool = self._pool(TEST_OBJECTS[cfg.test_objects])[: cfg.profile.n_test_pairs]
+        self.test_pool = self._pool(TEST_OBJECTS.get(cfg.test_objects))[: cfg.profile.n_test_pairs]
 
-    def _pool(self, family: str) -> list[tuple[Any, Any]]:
-        from semcorr.sim import generate_mugs, generate_rack
+    def _pool(self, family: str | None) -> list[tuple[Any, Any]]:
+        """The (manipulator, manipulandum) pairs of ``family``'s mugs, or (None) of the user objects file's."""
+        from semcorr.sim import generate_mugs, generate_rack, user_objects_from_file
 
         p = self.cfg.profile
-        mugs = generate_mugs(family, p.n_mugs, seed=0)
+        mugs = generate_mugs(family, p.n_mugs, seed=0) if family else user_objects_from_file(self.cfg.test_objects)
         if self.cfg.task == "mug-pour":
             return [(a, b) for a in mugs for b in mugs]
         racks = [generate_rack(i, seed=0, n_pegs=p.rack_pegs) for i in range(p.n_racks)]
@@ -697,6 +723,9 @@ def _test_objects_text(cfg: BenchConfig) -> str:
     """The test scenes' objects in words (empty for the benchmark's novel test family)."""
     if cfg.test_objects == "novel":
         return ""
+    if cfg.user_objects:
+        return (f" **Test objects: the user's mugs of `{cfg.test_objects}`** ({cfg.n_user_objects} objects), not the"
+                " novel test family.")
     return (" **Test objects: the training family** (new scenes of the training pairs, seeds 1000 + j), not the"
             " novel test family.")
 
@@ -967,10 +996,12 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                             help="the side of the target that the demonstrations and the test oracle pour from: "
                                  "away_from_handle (opposite its handle, a semantic part; default) or "
                                  "toward_manipulator (the side facing the manipulator's initial position)")
-    parser.add_argument("--test-objects", choices=tuple(TEST_OBJECTS), default="novel",
+    parser.add_argument("--test-objects", default="novel", metavar="novel|training|FILE.json",
                         help="novel: the test family's pairs (the benchmark, default); training: the training "
                              "family's pairs in new scenes (new poses and views), to tell a failure across views "
-                             "apart from one on new objects")
+                             "apart from one on new objects; FILE.json: your own mugs (OBJ/URDF with their "
+                             "geometry; format in docs/data-format.md), every ordered pair of them for Mug-Pour, "
+                             "each on the rack for Mug-Rack")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
     ns = parser.parse_args(argv)

@@ -23,6 +23,7 @@ RACK_PLACEMENTS = ("random", "fixed")
 
 _EXPORTS = {
     "generate_mug": "assets", "generate_mugs": "assets", "generate_rack": "assets", "user_object": "assets",
+    "user_objects_from_file": "assets", "read_user_objects": "assets",
     "MugParams": "assets", "MugGeometry": "assets", "ObjectAsset": "assets", "RackParams": "assets",
     "SimWorld": "world", "Camera": "world",
     "pour_pose": "oracle", "hang_pose": "oracle",

@@ -606,3 +606,109 @@ def user_object(path: str | Path, *, name: str | None = None, geometry: MugGeome
     parts = vhacd_parts(path, cache_dir) if decompose and path.suffix.lower() == ".obj" else None
     return ObjectAsset(name or path.stem, "user", path, parts, None if texture_path is None else Path(texture_path),
                        geometry, {}, {"source": str(path)})
+
+
+#: keys of one entry of a user objects file (:func:`read_user_objects`)
+USER_OBJECT_KEYS = ("path", "name", "texture", "parts", "geometry")
+
+
+def read_user_objects(spec_path: str | Path) -> list[dict]:
+    """Read and check a user objects file without touching the meshes' contents: a JSON object
+    ``{"objects": [ENTRY, ...]}`` where each ENTRY has ``"path"`` (an ``.obj`` or ``.urdf`` mug, z up, metres,
+    origin at the bottom centre, handle along +x), ``"geometry"`` (every :class:`MugGeometry` field, metres,
+    in that frame: the oracle pose and the evaluators are defined by it), and optionally ``"name"`` (default:
+    the file's stem), ``"texture"`` (an image UV-mapped onto an OBJ) and ``"parts"`` (a convex decomposition
+    OBJ, one ``o`` block per part; default: ``p.vhacd``, cached). Relative paths are relative to the file's
+    folder. Returns the entries with absolute paths and the geometry as a :class:`MugGeometry`. Raises
+    ``ValueError`` naming the file, the entry and the field."""
+    spec_path = Path(spec_path)
+    if not spec_path.is_file():
+        raise ValueError(f"user objects file {spec_path} does not exist; give a JSON file with "
+                         '{"objects": [{"path": ..., "geometry": {...}}, ...]}')
+    try:
+        spec = json.loads(spec_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"user objects file {spec_path}: not valid JSON ({exc})") from None
+    if not isinstance(spec, dict) or not isinstance(spec.get("objects"), list) or not spec["objects"]:
+        raise ValueError(f'user objects file {spec_path}: expected {{"objects": [ENTRY, ...]}} with at least one entry')
+    geometry_fields = [f.name for f in dataclasses.fields(MugGeometry)]
+    entries, names = [], {}
+    for i, entry in enumerate(spec["objects"]):
+        where = f"user objects file {spec_path}: objects[{i}]"
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where}: expected an object with {', '.join(map(repr, USER_OBJECT_KEYS))}")
+        unknown = sorted(set(entry) - set(USER_OBJECT_KEYS))
+        if unknown:
+            raise ValueError(f"{where}: unknown field(s) {unknown}; the fields are {list(USER_OBJECT_KEYS)}")
+        out: dict = {}
+        for key in ("path", "texture", "parts"):
+            if entry.get(key) is None:
+                if key == "path":
+                    raise ValueError(f"{where}: 'path' is missing (the mesh: an .obj or .urdf file)")
+                out[key] = None
+                continue
+            if not isinstance(entry[key], str):
+                raise ValueError(f"{where}.{key}: expected a file path, got {entry[key]!r}")
+            path = (spec_path.parent / entry[key]).resolve()
+            if not path.is_file():
+                raise ValueError(f"{where}.{key}: {path} does not exist")
+            out[key] = path
+        if out["path"].suffix.lower() not in (".obj", ".urdf"):
+            raise ValueError(f"{where}.path: {out['path']} must be an .obj or .urdf file (z up, metres)")
+        name = entry.get("name", out["path"].stem)
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{where}.name: expected a non-empty string, got {name!r}")
+        if name in names:
+            raise ValueError(f"{where}.name: {name!r} is also the name of objects[{names[name]}]; names must differ")
+        names[name] = i
+        geometry = entry.get("geometry")
+        if not isinstance(geometry, dict):
+            raise ValueError(f"{where}.geometry: missing; the oracle pose and the evaluators need the mug's "
+                             f"geometry in its own frame (metres): {geometry_fields}")
+        missing = [f for f in geometry_fields if geometry.get(f) is None]
+        extra = sorted(set(geometry) - set(geometry_fields))
+        if missing or extra:
+            raise ValueError(f"{where}.geometry: " + "; ".join(
+                ([f"missing {missing}"] if missing else []) + ([f"unknown {extra}"] if extra else []))
+                + f" (the fields are {geometry_fields})")
+        try:
+            geom = MugGeometry.from_json(geometry)
+            values = [geom.rim_height, geom.floor_height, geom.inner_radius_bottom, geom.inner_radius_top,
+                      geom.outer_radius_top, geom.mass, *geom.handle_center, *geom.handle_axis,
+                      *geom.handle_opening, *geom.center_of_mass]
+            ok = all(np.isfinite(float(v)) for v in values)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or len(geom.handle_center) != 3 or len(geom.handle_axis) != 3 or len(geom.handle_opening) != 2 \
+                or len(geom.center_of_mass) != 3:
+            raise ValueError(f"{where}.geometry: every field must be a finite number, handle_center, handle_axis "
+                             "and center_of_mass 3 numbers, handle_opening 2 (metres)")
+        if not (0 <= geom.floor_height < geom.rim_height and 0 < geom.inner_radius_bottom
+                and 0 < geom.inner_radius_top < geom.outer_radius_top and geom.mass > 0):
+            raise ValueError(f"{where}.geometry: expected 0 <= floor_height < rim_height, 0 < inner radii, "
+                             "inner_radius_top < outer_radius_top and mass > 0 (metres, kg)")
+        entries.append({**out, "name": name, "geometry": geom})
+    return entries
+
+
+def user_objects_from_file(spec_path: str | Path, cache_dir: str | Path | None = None) -> list[ObjectAsset]:
+    """The mugs of a user objects file (:func:`read_user_objects`) as assets, in the file's order; an OBJ
+    without ``"parts"`` is decomposed with ``p.vhacd`` (cached)."""
+    assets = []
+    for e in read_user_objects(spec_path):
+        asset = user_object(e["path"], name=e["name"], geometry=e["geometry"], texture_path=e["texture"],
+                            decompose=e["parts"] is None, cache_dir=cache_dir)
+        if e["parts"] is not None:
+            asset.parts_path = e["parts"]
+        assets.append(asset)
+    return assets
+
+
+def user_objects_digest(spec_path: str | Path) -> str:
+    """Hash of a user objects file and of every file it names: a result depends on all of them."""
+    h = hashlib.sha256(Path(spec_path).read_bytes())
+    for e in read_user_objects(spec_path):
+        for key in ("path", "texture", "parts"):
+            if e[key] is not None:
+                h.update(e[key].read_bytes())
+    return h.hexdigest()[:16]
