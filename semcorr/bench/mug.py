@@ -163,8 +163,10 @@ class BenchConfig:
     #: the user's own mugs (:func:`semcorr.sim.assets.read_user_objects`): their ordered pairs (Mug-Pour) or
     #: each mug with the rack (Mug-Rack) are the test pool
     test_objects: str = "novel"
-    #: the number of mugs in the user objects file (0 otherwise); set from the file
+    #: the number of mugs in the user objects file and the file's hash with its meshes' (0 and "" otherwise);
+    #: read once, from the file
     n_user_objects: int = field(default=0, init=False, repr=False)
+    user_objects_sha256: str = field(default="", init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.pour_approach not in POUR_APPROACHES:
@@ -173,10 +175,12 @@ class BenchConfig:
             if not self.test_objects.lower().endswith(".json"):
                 raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)} or the path of a "
                                  f"user objects .json file, got {self.test_objects!r}")
-            from semcorr.sim.assets import read_user_objects
+            from semcorr.sim.assets import read_user_objects, user_objects_digest
 
             self.test_objects = str(Path(self.test_objects).resolve())
-            self.n_user_objects = len(read_user_objects(self.test_objects))  # checked before any simulation
+            entries = read_user_objects(self.test_objects)  # checked before any simulation
+            self.n_user_objects = len(entries)
+            self.user_objects_sha256 = user_objects_digest(self.test_objects, entries)
 
     @property
     def user_objects(self) -> bool:
@@ -204,15 +208,10 @@ class BenchConfig:
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
             **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
-            **({"test_objects": self._test_objects_key()} if self.test_objects != "novel" else {}),
+            **({"test_objects": ({"file": self.test_objects, "sha256": self.user_objects_sha256}
+                                 if self.user_objects else self.test_objects)}
+               if self.test_objects != "novel" else {}),
         }
-
-    def _test_objects_key(self) -> str | dict[str, str]:
-        if not self.user_objects:
-            return self.test_objects
-        from semcorr.sim.assets import user_objects_digest
-
-        return {"file": self.test_objects, "sha256": user_objects_digest(self.test_objects)}
 
     def train_key(self, method: str) -> dict[str, Any]:
         """What a (method, shots, seed) model depends on besides shots and seed: a finished run whose record

@@ -588,28 +588,34 @@ def vhacd_parts(mesh_path: str | Path, cache_dir: str | Path | None = None, reso
 
 def user_object(path: str | Path, *, name: str | None = None, geometry: MugGeometry | None = None,
                 texture_path: str | Path | None = None, decompose: bool = True,
-                cache_dir: str | Path | None = None) -> ObjectAsset:
+                cache_dir: str | Path | None = None, parts_path: str | Path | None = None) -> ObjectAsset:
     """Wrap a user OBJ or URDF as a manipulator or manipulandum.
 
     Requirements: the object frame is z up, units are metres; for mugs the origin should be the bottom
     centre with the handle along +x (as for generated mugs) so :mod:`semcorr.sim.oracle` poses mean the
     same. The oracle and the pour evaluator need ``geometry`` (rim height, cavity radii, floor height; the
     rack oracle also the handle opening): without it they raise ``ValueError``. OBJ meshes are used as
-    visual + static concave collision; ``decompose`` runs ``p.vhacd`` for dynamic use (cached). URDFs are
-    loaded as they are (their own collision shapes).
+    visual + static concave collision; ``decompose`` runs ``p.vhacd`` for dynamic use (cached) unless
+    ``parts_path`` gives a convex decomposition OBJ already. URDFs are loaded as they are (their own collision
+    shapes).
     """
     path = Path(path)
     if not path.exists():
         raise ValueError(f"user object file {path} does not exist")
     if path.suffix.lower() not in (".obj", ".urdf"):
         raise ValueError(f"user object {path} must be an .obj or .urdf file (z up, metres)")
-    parts = vhacd_parts(path, cache_dir) if decompose and path.suffix.lower() == ".obj" else None
+    if parts_path is not None:
+        parts = Path(parts_path)
+    else:
+        parts = vhacd_parts(path, cache_dir) if decompose and path.suffix.lower() == ".obj" else None
     return ObjectAsset(name or path.stem, "user", path, parts, None if texture_path is None else Path(texture_path),
                        geometry, {}, {"source": str(path)})
 
 
 #: keys of one entry of a user objects file (:func:`read_user_objects`)
 USER_OBJECT_KEYS = ("path", "name", "texture", "parts", "geometry")
+#: shapes of the :class:`MugGeometry` fields that are not single numbers
+_GEOMETRY_SHAPES = {"handle_center": (3,), "handle_axis": (3,), "handle_opening": (2,), "center_of_mass": (3,)}
 
 
 def read_user_objects(spec_path: str | Path) -> list[dict]:
@@ -672,17 +678,14 @@ def read_user_objects(spec_path: str | Path) -> list[dict]:
                 ([f"missing {missing}"] if missing else []) + ([f"unknown {extra}"] if extra else []))
                 + f" (the fields are {geometry_fields})")
         try:
-            geom = MugGeometry.from_json(geometry)
-            values = [geom.rim_height, geom.floor_height, geom.inner_radius_bottom, geom.inner_radius_top,
-                      geom.outer_radius_top, geom.mass, *geom.handle_center, *geom.handle_axis,
-                      *geom.handle_opening, *geom.center_of_mass]
-            ok = all(np.isfinite(float(v)) for v in values)
+            values = {f: np.asarray(geometry[f], dtype=float) for f in geometry_fields}
         except (TypeError, ValueError):
-            ok = False
-        if not ok or len(geom.handle_center) != 3 or len(geom.handle_axis) != 3 or len(geom.handle_opening) != 2 \
-                or len(geom.center_of_mass) != 3:
+            values = {}
+        if not values or any(v.shape != _GEOMETRY_SHAPES.get(f, ()) or not np.isfinite(v).all()
+                             for f, v in values.items()):
             raise ValueError(f"{where}.geometry: every field must be a finite number, handle_center, handle_axis "
                              "and center_of_mass 3 numbers, handle_opening 2 (metres)")
+        geom = MugGeometry.from_json(geometry)
         if not (0 <= geom.floor_height < geom.rim_height and 0 < geom.inner_radius_bottom
                 and 0 < geom.inner_radius_top < geom.outer_radius_top and geom.mass > 0):
             raise ValueError(f"{where}.geometry: expected 0 <= floor_height < rim_height, 0 < inner radii, "
@@ -694,20 +697,15 @@ def read_user_objects(spec_path: str | Path) -> list[dict]:
 def user_objects_from_file(spec_path: str | Path, cache_dir: str | Path | None = None) -> list[ObjectAsset]:
     """The mugs of a user objects file (:func:`read_user_objects`) as assets, in the file's order; an OBJ
     without ``"parts"`` is decomposed with ``p.vhacd`` (cached)."""
-    assets = []
-    for e in read_user_objects(spec_path):
-        asset = user_object(e["path"], name=e["name"], geometry=e["geometry"], texture_path=e["texture"],
-                            decompose=e["parts"] is None, cache_dir=cache_dir)
-        if e["parts"] is not None:
-            asset.parts_path = e["parts"]
-        assets.append(asset)
-    return assets
+    return [user_object(e["path"], name=e["name"], geometry=e["geometry"], texture_path=e["texture"],
+                        parts_path=e["parts"], cache_dir=cache_dir) for e in read_user_objects(spec_path)]
 
 
-def user_objects_digest(spec_path: str | Path) -> str:
-    """Hash of a user objects file and of every file it names: a result depends on all of them."""
+def user_objects_digest(spec_path: str | Path, entries: list[dict] | None = None) -> str:
+    """Hash of a user objects file and of every file it names: a result depends on all of them. ``entries``:
+    the file's :func:`read_user_objects`, when the caller has read it already."""
     h = hashlib.sha256(Path(spec_path).read_bytes())
-    for e in read_user_objects(spec_path):
+    for e in entries if entries is not None else read_user_objects(spec_path):
         for key in ("path", "texture", "parts"):
             if e[key] is not None:
                 h.update(e[key].read_bytes())
