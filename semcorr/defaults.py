@@ -7,28 +7,28 @@ DEFAULT_ROI_ESTIMATOR = "closest_contact"
 DEFAULT_TRACKER = "ground_truth"
 #: the contact threshold ``d_thres`` of the regions of interaction (eq 3), metres: points within it of the
 #: demonstration's closest point pair form the region. The paper found larger thresholds better with its
-#: semantic features (Fig. 5 right); `semcorr bench --d-thres` measures it here (README)
+#: semantic features (Fig. 5 right); `semcorr bench --d-thres` measures it here (docs/contact-threshold.md)
 DEFAULT_D_THRES = 0.03
 #: rounds of re-estimating a novel scene's regions of interaction at the predicted pose
 #: (semcorr.inference.reestimate_regions), by the model's input: on simulated Mug-Pour it raised the
-#: geometry-only model's success and lowered the feature model's (see the README). Both were measured with the
-#: default `affcorrs` regions; after the 3-D `registration` matcher, 0 rounds did better (README)
+#: geometry-only model's success and lowered the feature model's (docs/reestimation.md). Both were measured with the
+#: default `affcorrs` regions; after the 3-D `registration` matcher, 0 rounds did better (docs/part-matchers.md)
 DEFAULT_REESTIMATE_GEOMETRY = 4
 DEFAULT_REESTIMATE_FEATURES = 0
 #: test-time yaw augmentation (CrossPoseModule.predict_transform ``yaws``): each prediction is also made with both
 #: clouds turned about the up axis in this many steps of 360°/N, and the estimates are merged (1 = off). On
 #: simulated 1-shot Mug-Pour, 8 raised the whole-object model on 5 of 5 seeds (78 → 83 %) and the feature model
-#: on 4 of 5, and left TAX-Pose and the geometry-only region model level on average (README)
+#: on 4 of 5, and left TAX-Pose and the geometry-only region model level on average (docs/test-time-yaws.md)
 DEFAULT_TEST_YAWS = 8
 #: the ``--yaws`` help of every command that predicts
 YAWS_HELP = ("test-time augmentation: also predict with both clouds turned about the up axis in K steps of 360°/K and "
              f"merge the K estimates (1 = off; default {DEFAULT_TEST_YAWS})")
 #: probability of the training-time view (back-face culling) augmentation per object and sample
 #: (semcorr.model.data.CrossPoseDataset): one demo view stands in for the other sides a novel camera sees;
-#: on simulated Mug-Pour it doubled the success of oracle regions (see the README)
+#: on simulated Mug-Pour it doubled the success of oracle regions (docs/model-input.md)
 DEFAULT_VIEW_AUGMENT = 0.5
 #: how CrossPoseModule yaws its normalised frame about the up direction: "none" keeps the input's yaw (the
-#: paper's); "layout" turns the manipulator's centroid onto +x from the manipulandum's (README)
+#: paper's); "layout" turns the manipulator's centroid onto +x from the manipulandum's (docs/layout-yaw-frame.md)
 YAW_FRAMES = ("none", "layout")
 DEFAULT_YAW_FRAME = YAW_FRAMES[0]
 #: which clouds a cross-pose model is trained and run on: the regions of interaction (the paper's method) or
