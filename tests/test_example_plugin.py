@@ -30,10 +30,15 @@ def test_example_distribution_installed_into_a_fresh_target_is_listed(tmp_path):
     assert row["aliases"] == ["colour_gradient"]
     assert row["distribution"] == "semcorr-example-backbone" and row["version"] == "0.1.0"
     assert row["object"] == "semcorr_example_backbone:ColourGradientBackbone"
+    assert row["conflicts"] == []
 
 
 def test_example_backbone_passes_the_contract_suite():
     from semcorr.testing import check_plugin
+    from semcorr.testing.backbones import config_variants
 
     backbone = check_plugin("backbones", "colour_gradient")
     assert backbone.feature_dim == 14
+    # the suite builds one variant per option; passing means config() tells each one apart
+    assert [v.label for v in config_variants(type(backbone))] == ["patch_size", "stride", "bins"]
+

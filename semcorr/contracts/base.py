@@ -11,7 +11,8 @@ class Contract:
     ``check_instance`` lists the ways an instance breaks the contract (empty list = fine); the registry
     calls it on every created plugin. ``contract_test_kwargs`` are the keyword arguments the contract test
     suite (:mod:`semcorr.testing`) passes to build a small, fast instance; plugins override it when their
-    defaults are heavy.
+    defaults are heavy. ``contract_variants`` lists other settings the suite builds to check that
+    ``config()`` tells them apart.
     """
 
     #: Human-readable kind name used in error messages ("backbone", "model", ...).
@@ -20,6 +21,14 @@ class Contract:
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
         return {}
+
+    @classmethod
+    def contract_variants(cls) -> list[dict[str, Any]]:
+        """Other settings worth testing, each a dict of keyword arguments that replace some of
+        ``contract_test_kwargs()`` (e.g. ``[{"facet": "key"}, {"pretrained": True}]``). Kinds whose suite
+        checks ``config()`` coverage (backbones) build each one: if its output differs, its ``config()``
+        must too. Numeric arguments are varied automatically; declare the others (strings, flags) here."""
+        return []
 
     def check_instance(self) -> list[str]:
         return []

@@ -1,14 +1,22 @@
 """Behavioural contract checks for ``semcorr.backbones`` plugins, and hand-annotated keypoint images.
 
 :func:`check_backbone` runs on any :class:`~semcorr.contracts.Backbone` instance (cheap: a few small
-images). :func:`keypoint_images` loads test photos that ship with scikit-image / matplotlib together with
+images); given the factory it was built with, it also builds more instances to check determinism across
+instances and that ``config()`` tells apart every setting that changes the features (the feature cache
+is keyed by it). :func:`keypoint_images` loads test photos that ship with scikit-image / matplotlib together with
 part keypoints annotated by hand, for semantic checks and ``benchmarks/backbone_layers.py``.
 """
 
 from __future__ import annotations
 
+import enum
+import inspect
+import itertools
 import json
+import typing
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,17 +32,26 @@ def _sizes(backbone: Backbone) -> list[tuple[int, int]]:
     return [(h + (h % p == 0), w + (w % p == 0)) for h, w in (first, second)]
 
 
-def check_backbone(backbone: Backbone) -> None:
-    """Assert the behaviour the :class:`Backbone` contract promises. Raises ``AssertionError``."""
+def check_backbone(
+    backbone: Backbone, factory: Callable[..., Backbone] | None = None, kwargs: Mapping[str, Any] | None = None
+) -> None:
+    """Assert the behaviour the :class:`Backbone` contract promises. Raises ``AssertionError``.
+
+    With ``factory`` (the plugin's class or factory function) and ``kwargs`` (the arguments ``backbone``
+    was built with), also: a second instance built with the same arguments gives the same features and
+    the same ``config()``, and every variant of the arguments (:func:`config_variants`) that changes the
+    features changes ``config()`` too. ``semcorr plugins check`` and :func:`semcorr.testing.check_plugin`
+    pass both.
+    """
     name = type(backbone).__name__
     assert isinstance(backbone, Backbone), f"{name} is not a semcorr Backbone"
     C = backbone.feature_dim
-    json.dumps(backbone.config())  # must be JSON-serialisable (cache keys)
+    _config_key(backbone, name)  # must be JSON-serialisable (cache keys)
     was_training = backbone.training
     backbone.eval()
     try:
         generator = torch.Generator().manual_seed(0)
-        device = next((p.device for p in backbone.parameters()), torch.device("cpu"))
+        device = _device_of(backbone)
         for H, W in _sizes(backbone):
             images = torch.rand(2, 3, H, W, generator=generator).to(device)
             before = images.clone()
@@ -55,7 +72,9 @@ def check_backbone(backbone: Backbone) -> None:
                 again = backbone(images)
                 single = backbone(images[1:])
             scale = float(feats.abs().max()) + 1e-6
-            assert torch.allclose(feats, again, atol=1e-5 * scale, rtol=0), f"{name}: not deterministic in eval mode"
+            assert torch.allclose(feats, again, atol=1e-5 * scale, rtol=0), (
+                f"{name}: not deterministic in eval mode: the same images gave different features twice"
+            )
             assert torch.allclose(single, feats[1:], atol=1e-4 * scale, rtol=0), (
                 f"{name}: image 1's features change when computed in a batch (batch dependence)"
             )
@@ -65,8 +84,175 @@ def check_backbone(backbone: Backbone) -> None:
         with torch.inference_mode():
             out = backbone(torch.rand(1, 3, *_sizes(backbone)[0], generator=generator).to(device))
         assert out.shape[1] == C, f"{name}: inference_mode output has {out.shape[1]} channels, expected {C}"
+        if factory is not None:
+            _check_instances(backbone, factory, dict(kwargs or {}), name)
     finally:
         backbone.train(was_training)
+
+
+# --------------------------------------------------------------------- determinism and config() coverage
+@dataclass(frozen=True)
+class Variant:
+    """Settings to try instead of the tested ones: ``candidates`` are keyword-argument overrides, tried in
+    order until one builds (an automatic variant that builds in no form is skipped; a declared one must
+    build)."""
+
+    label: str
+    candidates: tuple[dict[str, Any], ...]
+    declared: bool
+
+
+def _device_of(backbone: Backbone) -> torch.device:
+    tensors = itertools.chain(backbone.parameters(), backbone.buffers())
+    return next((t.device for t in tensors), torch.device("cpu"))
+
+
+def _config_key(backbone: Backbone, name: str) -> str:
+    """``config()`` as the feature cache serialises it (sorted JSON)."""
+    config = backbone.config()
+    try:
+        return json.dumps(config, sort_keys=True)
+    except TypeError as exc:
+        raise AssertionError(f"{name}: config() must be JSON-serialisable (it keys the feature cache): {exc}") from None
+
+
+def _features(backbone: Backbone, images: torch.Tensor) -> torch.Tensor:
+    backbone.eval()
+    with torch.no_grad():
+        return backbone(images.to(_device_of(backbone))).float().cpu()
+
+
+def _differ(a: torch.Tensor, b: torch.Tensor, tolerance: float) -> bool:
+    if a.shape != b.shape:
+        return True
+    scale = max(float(a.abs().max()), float(b.abs().max())) + 1e-6
+    return not torch.allclose(a, b, atol=tolerance * scale, rtol=0)
+
+
+def _parameters(factory: Callable[..., Any]) -> list[inspect.Parameter]:
+    try:
+        signature = inspect.signature(factory, eval_str=True)
+    except Exception:  # noqa: BLE001 - unresolvable annotations: fall back to the raw ones
+        try:
+            signature = inspect.signature(factory)
+        except (TypeError, ValueError):
+            return []
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return [p for p in signature.parameters.values() if p.kind in kinds]
+
+
+def _alternatives(value: Any, annotation: Any) -> list[Any]:
+    """Cheap other values of one argument: numbers nudged, other members of a ``Literal`` or ``Enum``.
+    Flags, strings and objects are left alone (they may mean a download or a file): declare those."""
+    if typing.get_origin(annotation) is typing.Literal:
+        return [v for v in typing.get_args(annotation) if v != value]
+    if isinstance(value, enum.Enum):
+        return [m for m in type(value) if m is not value]
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int):
+        return [value + 1, value - 1]
+    if isinstance(value, float):
+        return [value * 2, value / 2] if value else [0.5, -0.5]
+    return []
+
+
+def config_variants(factory: Callable[..., Any], kwargs: Mapping[str, Any] | None = None) -> list[Variant]:
+    """The variants the suite builds to check ``config()`` coverage: every entry of the factory's
+    ``contract_variants()`` (declared), then one per numeric / ``Literal`` / ``Enum`` argument of its
+    signature that no declared variant sets (automatic: ``n + 1`` or else ``n - 1``, ``x * 2`` or else
+    ``x / 2``, another allowed value)."""
+    kwargs = dict(kwargs or {})
+    declared = getattr(factory, "contract_variants", None)
+    entries = declared() if callable(declared) else list(declared or [])
+    variants = []
+    for entry in entries:
+        if not isinstance(entry, Mapping) or not entry:
+            raise AssertionError(f"contract_variants() must return a list of non-empty kwargs dicts, got {entry!r}")
+        label = ", ".join(f"{k}={v!r}" for k, v in entry.items())
+        variants.append(Variant(label, (dict(entry),), True))
+    covered = {k for entry in entries for k in entry}
+    for param in _parameters(factory):
+        if param.name in covered:
+            continue
+        value = kwargs.get(param.name, param.default)
+        if value is inspect.Parameter.empty:
+            continue
+        options = tuple({param.name: v} for v in _alternatives(value, param.annotation))
+        if options:
+            variants.append(Variant(param.name, options, False))
+    return variants
+
+
+def _check_instances(backbone: Backbone, factory: Callable[..., Backbone], kwargs: dict[str, Any], name: str) -> None:
+    shown = ", ".join(f"{k}={v!r}" for k, v in kwargs.items()) or "no arguments"
+    H, W = _sizes(backbone)[0]
+    images = torch.rand(2, 3, H, W, generator=torch.Generator().manual_seed(1))
+    reference = _features(backbone, images)
+    reference_key = _config_key(backbone, name)
+
+    try:
+        twin = factory(**kwargs).to(_device_of(backbone))
+    except Exception as exc:  # noqa: BLE001 - reported as a contract failure
+        raise AssertionError(f"{name}: building a second instance ({shown}) fails: {type(exc).__name__}: {exc}") from exc
+    twin_feats = _features(twin, images)
+    if _differ(twin_feats, reference, 1e-5):
+        gap = (twin_feats - reference).abs().max() if twin_feats.shape == reference.shape else "shape"
+        raise AssertionError(
+            f"{name}: two instances built with the same arguments ({shown}) give different features for the same "
+            f"images (largest difference {gap}). Make construction deterministic: draw random weights from a "
+            f"seeded generator (torch.Generator().manual_seed(seed), with the seed a constructor argument in "
+            f"config()) or load fixed weights."
+        )
+    twin_key = _config_key(twin, name)
+    assert twin_key == reference_key, (
+        f"{name}: two instances built with the same arguments ({shown}) report different config(): "
+        f"{reference_key} vs {twin_key}. config() keys the feature cache, so it must hold the settings only "
+        f"(no object ids, temporary paths or times), or the cache never hits."
+    )
+    del twin
+
+    for variant in config_variants(factory, kwargs):
+        built = None
+        for overrides in variant.candidates:
+            try:
+                other = factory(**{**kwargs, **overrides}).to(_device_of(backbone))
+                built = (overrides, other, _features(other, images))
+                break
+            except Exception as exc:  # noqa: BLE001 - an automatic guess may simply be invalid
+                if variant.declared:
+                    raise AssertionError(
+                        f"{name}: its contract_variants() entry {overrides} does not build or run on {H}×{W} "
+                        f"images: {type(exc).__name__}: {exc}"
+                    ) from exc
+        if built is None:
+            continue
+        overrides, other, feats = built
+        if not _differ(feats, reference, 1e-4):
+            continue  # this setting does not change the output: config() may leave it out
+        if _config_key(other, name) == reference_key:
+            keys = list(overrides)
+            was = ", ".join(f"{k}={_setting(factory, kwargs, k)}" for k in keys)
+            now = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+            example = ", ".join(f'"{k}": self.{k}' for k in keys)
+            raise AssertionError(
+                f"{name}: built with {now} instead of {was}, it gives different features but the same "
+                f"config() {reference_key}. config() keys the feature cache (semcorr.perception.features), "
+                f"so the cache would return one setting's features for the other. Add "
+                f"{' and '.join(repr(k) for k in keys)} to config(), e.g. "
+                f"`def config(self): return {{**super().config(), {example}}}`."
+            )
+        del other
+
+
+def _setting(factory: Callable[..., Any], kwargs: Mapping[str, Any], key: str) -> str:
+    """How argument ``key`` was set for the tested instance, for messages."""
+    if key in kwargs:
+        return repr(kwargs[key])
+    for param in _parameters(factory):
+        if param.name == key and param.default is not inspect.Parameter.empty:
+            return repr(param.default)
+    return "(its default)"
 
 
 # --------------------------------------------------------------------- annotated keypoint images
