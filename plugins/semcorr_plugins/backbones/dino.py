@@ -16,6 +16,7 @@ from semcorr_plugins.backbones.vit import (
     MissingWeightsError,
     ViTBackbone,
     create_timm_vit,
+    file_weights_id,
     load_strict,
     read_state_dict,
 )
@@ -60,7 +61,7 @@ class DinoViTS8(ViTBackbone):
         if weights is not None:
             vit = create_timm_vit(TIMM_NAME, empty=True)
             load_strict(vit, read_state_dict(weights, who), str(weights), who)
-            weights_id = f"file:{Path(weights).name}"
+            weights_id = file_weights_id(weights)
         elif not pretrained:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(0)

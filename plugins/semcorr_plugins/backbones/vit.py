@@ -146,6 +146,18 @@ class ViTFacetExtractor(nn.Module):
         return self.forward_facets(x, [(layer, facet)])[(layer, facet)]
 
 
+def file_weights_id(path: str | os.PathLike[str]) -> str:
+    """The feature-cache identity of a weights file: its name and the start of its content's SHA-256, so two
+    different files of the same name never share cached features."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return f"file:{Path(path).name}:{digest.hexdigest()[:12]}"
+
+
 def read_state_dict(path: str | os.PathLike, who: str) -> dict[str, torch.Tensor]:
     """Load a state dict from ``.safetensors`` or a torch checkpoint (``weights_only``), unwrapping the
     usual containers (``state_dict``/``model``/``teacher``) and ``module.``/``backbone.`` prefixes."""
