@@ -243,3 +243,11 @@ class ViTBackbone(Backbone):
 
     def config(self) -> dict[str, Any]:
         return {**super().config(), "layer": self.layer, "facet": self.facet}
+
+    @classmethod
+    def contract_variants(cls) -> list[dict[str, Any]]:
+        """Every other facet: the contract suite checks that ``config()`` tells them apart."""
+        import inspect
+
+        default = cls.contract_test_kwargs().get("facet", inspect.signature(cls).parameters["facet"].default)
+        return [{"facet": f} for f in FACETS if f != default]
