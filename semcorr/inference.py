@@ -15,6 +15,7 @@ import numpy as np
 
 from semcorr.contracts import Backbone, PartMatcher
 from semcorr.defaults import DEFAULT_TEST_YAWS
+from semcorr.errors import InputError
 from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
 from semcorr.perception.features import FeatureSettings
@@ -36,9 +37,10 @@ class NovelRegions:
 
 def whole_object_regions(scene: Scene) -> NovelRegions:
     """The scene's whole object masks as its regions of interaction: the start of region re-estimation
-    (:func:`reestimate_regions`) without a part matcher. Raises ``ValueError`` when a mask is missing."""
+    (:func:`reestimate_regions`) without a part matcher. Raises :class:`~semcorr.errors.InputError` (a
+    ``ValueError``) when a mask is missing."""
     if scene.mask_a is None or scene.mask_b is None:
-        raise ValueError(f"scene {scene.name!r}: object masks are needed to start from the whole objects")
+        raise InputError(f"scene {scene.name!r}: object masks are needed to start from the whole objects")
     return NovelRegions(scene.mask_a.copy(), scene.mask_b.copy(), source="whole")
 
 
@@ -64,7 +66,7 @@ def scene_up(scene: Scene) -> np.ndarray:
     try:
         return table_up(scene.frame, scene.intrinsics, (scene.mask_a, scene.mask_b))
     except ValueError as exc:
-        raise ValueError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
+        raise InputError(f"scene {scene.name!r}: cannot find the table plane for the up direction ({exc})") from exc
 
 
 def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: RegionOfInteraction,
@@ -74,7 +76,7 @@ def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: Region
     the demo's with its table normal ``demo_roi.up`` as up direction, the scene's with ``up`` (3,) (camera
     frame; default: :func:`scene_up`). Raises ``ValueError`` when a transferred region misses its object."""
     if scene.mask_a is None or scene.mask_b is None:
-        raise ValueError(f"scene {scene.name!r}: object masks are needed to transfer the regions of interaction")
+        raise InputError(f"scene {scene.name!r}: object masks are needed to transfer the regions of interaction")
     depth_kwargs = {}
     if matcher.needs_depth:
         depth_kwargs = {"demo_depth": DepthView(demo.frames[0].depth, demo.intrinsics, demo_roi.up),
@@ -88,7 +90,7 @@ def transfer_regions(matcher: PartMatcher, demo: Demonstration, demo_roi: Region
         match = matcher.match(demo.frames[0].color, roi_mask, scene.frame.color, demo_obj, novel_obj, **depth_kwargs)
         mask = np.asarray(match.mask, bool) & np.asarray(novel_obj, bool)
         if not mask.any():
-            raise ValueError(
+            raise InputError(
                 f"scene {scene.name!r}: the part matcher {getattr(matcher, 'plugin_name', type(matcher).__name__)!r} "
                 f"found no {role} region inside the {role}'s mask (score {match.score:.2f}); check the masks "
                 "or try another matcher"
@@ -123,7 +125,7 @@ def predict_scene(
     got = 0 if backbone is None else int(backbone.feature_dim)
     if expected != got:
         trained = module.hparams.get("backbone", "?") if hasattr(module, "hparams") else "?"
-        raise ValueError(
+        raise InputError(
             f"the checkpoint expects {expected}-dimensional features (trained with backbone {trained!r}) but "
             f"the scene's backbone gives {got}; use the backbone the model was trained with"
         )
@@ -155,39 +157,169 @@ def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np
     return refined
 
 
+#: saturated colours the picture may draw in (RGB); each drawing takes the one farthest from the scene's
+#: own colours and from the drawings chosen before it
+PICTURE_PALETTE = ((255, 0, 255), (0, 255, 255), (255, 255, 0), (0, 255, 0), (255, 40, 40), (60, 110, 255),
+                   (255, 140, 0))
+#: the least CIE Lab distance (OpenCV's 8-bit scale) between two drawings' colours: no red next to orange
+MIN_DRAWING_CONTRAST = 90.0
+
+
+def _lab(rgb: np.ndarray) -> np.ndarray:
+    import cv2
+
+    arr = np.asarray(rgb, np.uint8).reshape(-1, 1, 3)
+    return cv2.cvtColor(arr, cv2.COLOR_RGB2LAB).reshape(-1, 3).astype(np.float32)
+
+
+def picture_colours(image: np.ndarray, masks: list[np.ndarray | None], n: int = 3) -> list[tuple[int, int, int]]:
+    """``n`` colours of :data:`PICTURE_PALETTE` for the drawings on ``image`` (H, W, 3) RGB, chosen in turn
+    to be farthest (CIE Lab) from the image's colours (its pixels and, weighted the same, those of
+    ``masks``: the objects) and from the colours chosen before: a drawing is never mistaken for a scene
+    object."""
+    rng = np.random.default_rng(0)
+    pixels = image.reshape(-1, 3)
+    samples = [pixels[rng.integers(0, len(pixels), min(len(pixels), 4000))]]
+    for m in masks:
+        if m is not None and np.asarray(m).any():
+            inside = image[np.asarray(m, bool)]
+            samples.append(inside[rng.integers(0, len(inside), min(len(inside), 2000))])
+    scene_lab = [_lab(x) for x in samples]
+    palette = _lab(np.asarray(PICTURE_PALETTE))
+    # robust distance to the nearest scene colour: 2nd percentile of the distances, per sample set
+    far = [min(float(np.percentile(np.linalg.norm(lab - palette[k], axis=1), 2)) for lab in scene_lab)
+           for k in range(len(palette))]
+    chosen: list[int] = []
+    for _ in range(min(n, len(PICTURE_PALETTE))):
+        free = [k for k in range(len(palette)) if k not in chosen]
+        distinct = [k for k in free if all(np.linalg.norm(palette[k] - palette[c]) >= MIN_DRAWING_CONTRAST
+                                           for c in chosen)]
+        chosen.append(max(distinct or free, key=lambda k: far[k]))
+    return [PICTURE_PALETTE[k] for k in chosen]
+
+
+def _legend(canvas: np.ndarray, rows: list[tuple[str, tuple[int, int, int], str]], title: str,
+            avoid: np.ndarray) -> None:
+    """Draw a legend box into ``canvas`` (in place): ``title``, then one row per ``(label, colour, kind)``
+    with a swatch of the drawing (``kind``: "fill" a dark-outlined blob, "line" an outline). The
+    box goes to the image corner that covers the fewest pixels of ``avoid`` (H, W bool)."""
+    import cv2
+
+    h, w = canvas.shape[:2]
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, float(np.clip(w / 1400.0, 0.3, 0.6))
+    thick = 1
+    (_, th), _ = cv2.getTextSize("Ag", font, scale, thick)
+    line_h, pad, sw = int(th * 2.0), max(4, th // 2), int(th * 2.2)
+    labels = ([title] if title else []) + [r[0] for r in rows]
+    tw = max(cv2.getTextSize(t, font, scale, thick)[0][0] for t in labels)
+    box_w = min(w, pad * 3 + sw + tw)
+    box_h = min(h, pad * 2 + line_h * len(labels))
+    corners = [(0, 0), (w - box_w, 0), (0, h - box_h), (w - box_w, h - box_h)]
+    x0, y0 = min(corners, key=lambda c: int(avoid[c[1]:c[1] + box_h, c[0]:c[0] + box_w].sum()))
+    region = canvas[y0:y0 + box_h, x0:x0 + box_w]
+    region[:] = (region * 0.25).astype(np.uint8)  # a dark, mostly opaque panel
+    cv2.rectangle(canvas, (x0, y0), (x0 + box_w - 1, y0 + box_h - 1), (200, 200, 200), 1)
+    y = y0 + pad + th
+    if title:
+        cv2.putText(canvas, title, (x0 + pad, y), font, scale, (255, 255, 255), thick, cv2.LINE_AA)
+        y += line_h
+    for label, colour, kind in rows:
+        cx, cy = x0 + pad + sw // 2, y - th // 2
+        if kind == "fill":
+            cv2.circle(canvas, (cx, cy), th // 2 + 2, (20, 20, 20), -1)
+            cv2.circle(canvas, (cx, cy), th // 2, colour, -1)
+        else:
+            cv2.rectangle(canvas, (cx - sw // 2 + 1, cy - th // 2), (cx + sw // 2 - 1, cy + th // 2), colour, 2)
+        cv2.putText(canvas, label, (x0 + pad * 2 + sw, y), font, scale, (255, 255, 255), thick, cv2.LINE_AA)
+        y += line_h
+
+
+def _silhouette(points: np.ndarray, scene: Scene, radius: int, colour: tuple[int, int, int] | None = None):
+    """Points (N, 3, camera frame) splatted onto the image: (mask (H, W) uint8 with small gaps closed,
+    (H, W, 3) fill in ``colour`` shaded by depth, nearer brighter, or None without colour); None when no
+    point lies in front of the camera."""
+    import cv2
+
+    h, w = scene.frame.depth.shape
+    points = points[points[:, 2] > 1e-3]
+    if not len(points):
+        return None
+    uv = np.rint(np.asarray(project(points, scene.intrinsics))).astype(int)  # (N, 2) row, col
+    z = points[:, 2]
+    keep = (uv[:, 0] >= -radius) & (uv[:, 0] < h + radius) & (uv[:, 1] >= -radius) & (uv[:, 1] < w + radius)
+    uv, z = uv[keep], z[keep]
+    if not len(z):
+        return None
+    silhouette = np.zeros((h, w), np.uint8)
+    fill = np.zeros((h, w, 3), np.uint8) if colour is not None else None
+    shade = 1.0 - 0.35 * (z - z.min()) / max(float(z.max() - z.min()), 1e-6)
+    for i in np.argsort(-z):  # far first: nearer points are painted over them
+        centre = (int(uv[i, 1]), int(uv[i, 0]))
+        cv2.circle(silhouette, centre, radius, 1, -1)
+        if fill is not None:
+            cv2.circle(fill, centre, radius, tuple(int(v * shade[i]) for v in colour), -1)
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    closed = cv2.morphologyEx(silhouette, cv2.MORPH_CLOSE, k)
+    if fill is not None:
+        holes = (closed > 0) & (silhouette == 0)  # gaps between points: the colour of their neighbourhood
+        if holes.any():
+            fill[holes] = cv2.dilate(fill, k)[holes]
+    return closed, fill
+
+
 def draw_prediction(
     scene: Scene,
     prediction: Prediction,
     points_a: np.ndarray,
     text: str = "",
 ) -> np.ndarray:
-    """(H, W, 3) uint8 picture: the novel image, the transferred RoIs outlined (a: orange, b: cyan), and
-    the manipulator's points ``points_a`` (N, 3, camera frame, observed pose) drawn at the predicted pose,
-    coloured by depth."""
+    """(H, W, 3) uint8 RGB picture of a prediction, with a legend drawn into it.
+
+    On the dimmed novel image: the manipulator's points ``points_a`` (N, 3, camera frame, observed pose)
+    moved to the predicted pose, as a filled silhouette with a dark outline, shaded by depth (nearer is
+    brighter); the transferred (or re-estimated) regions of interaction outlined on both objects; and the
+    manipulator's region outlined again where the prediction carries it (where it meets the manipulandum). The
+    three colours are saturated ones picked far from the image's own colours (:func:`picture_colours`), so
+    no drawing looks like a scene object. The legend names each drawing and the regions' source, under
+    ``text`` (e.g. the scene's name) as its title, in the corner that hides the least of the objects."""
     import cv2
 
-    image = np.ascontiguousarray(scene.frame.color.copy())
-    dim = (image * 0.6).astype(np.uint8)
-    for mask, colour in ((prediction.regions.mask_a, (255, 150, 0)), (prediction.regions.mask_b, (0, 220, 255))):
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cv2.drawContours(dim, contours, -1, colour, 2)
+    image = np.ascontiguousarray(scene.frame.color)
+    h, w = image.shape[:2]
+    regions = prediction.regions
+    c_pred, c_roi_a, c_roi_b = picture_colours(image, [scene.mask_a, scene.mask_b, regions.mask_a, regions.mask_b])
+    canvas = (image * 0.55).astype(np.uint8)
+    avoid = np.zeros((h, w), bool)
+    for m in (scene.mask_a, scene.mask_b, regions.mask_a, regions.mask_b):
+        if m is not None:
+            avoid |= np.asarray(m, bool)
+
     T = prediction.T_goal_from_observed
-    moved = transform_points(T, points_a)
-    moved = moved[moved[:, 2] > 1e-3]
-    if len(moved):
-        uv = project(moved, scene.intrinsics)
-        uv = np.asarray(uv)
-        z = moved[:, 2]
-        span = max(float(z.max() - z.min()), 1e-6)
-        colours = cv2.applyColorMap(((z - z.min()) / span * 255).astype(np.uint8)[:, None], cv2.COLORMAP_MAGMA)[:, 0]
-        h, w = image.shape[:2]
-        for (row, col), c in zip(uv, colours):
-            r, cl = int(round(float(row))), int(round(float(col)))
-            if 0 <= r < h and 0 <= cl < w:
-                cv2.circle(dim, (cl, r), 1, tuple(int(x) for x in c[::-1]), -1)
-    if text:
-        cv2.putText(dim, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
-    return dim
+    radius = max(1, int(round(max(h, w) / 320)))
+    moved = _silhouette(transform_points(T, np.asarray(points_a, np.float64)), scene, radius, c_pred)
+    if moved is not None:
+        closed, fill = moved
+        inside = closed > 0
+        canvas[inside] = fill[inside]
+        contours, _ = cv2.findContours(closed, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(canvas, contours, -1, (15, 15, 15), max(2, radius + 1))
+        avoid |= inside
+    for mask, colour in ((regions.mask_a, c_roi_a), (regions.mask_b, c_roi_b)):
+        contours, _ = cv2.findContours(np.asarray(mask, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(canvas, contours, -1, (15, 15, 15), 4)  # dark rim: the outline reads on any colour
+        cv2.drawContours(canvas, contours, -1, colour, 2)
+    moved_roi = _silhouette(transform_points(T, np.asarray(prediction.roi_a.points, np.float64)), scene, radius)
+    if moved_roi is not None:  # the manipulator's region, carried to the goal with it
+        contours, _ = cv2.findContours(moved_roi[0], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(canvas, contours, -1, (15, 15, 15), 4)
+        cv2.drawContours(canvas, contours, -1, c_roi_a, 2, lineType=cv2.LINE_AA)
+
+    source = regions.source
+    rows = [("predicted manipulator (goal pose)", c_pred, "fill"),
+            (f"manipulator region ({source}), seen and at goal", c_roi_a, "line"),
+            (f"manipulandum region ({source})", c_roi_b, "line")]
+    _legend(canvas, rows, text, avoid)
+    return canvas
 
 
 def reestimate_regions(

@@ -5,30 +5,39 @@ For every scene it writes, into ``--out/<scene name>/``:
 * ``prediction.json`` — ``T_goal_from_observed`` (4×4, camera frame, metres: moves the manipulator from
   where it is seen to the predicted interaction pose), the RoI sizes, the matcher's scores and the
   refinement applied;
-* ``prediction.png`` — the novel image with the transferred RoIs outlined and the manipulator's points
-  drawn at the predicted pose;
+* ``prediction.png`` — the novel image with the manipulator drawn at the predicted pose and the regions of
+  interaction outlined, in colours no scene object has, with a legend naming each drawing
+  (:func:`semcorr.inference.draw_prediction`);
 * with ``--ply``, ``manipulator_predicted.ply`` and ``manipulandum.ply``.
 
 A scene without object masks is segmented unsupervised (table-plane removal + clustering, roles decided
 by feature similarity to the demonstration's objects; :mod:`semcorr.perception.segment`).
 
-Files are written to temporary names and renamed, so a failed scene leaves nothing half-written.
+Everything given is checked before the model and the backbone are loaded: the output folder, every scene
+and the demonstration (``docs/data-format.md``), then the checkpoint; a problem is one line naming the
+file or flag and the fix (``semcorr.errors``; ``--debug`` shows the traceback), exit status 2. Files are
+written to temporary names and renamed, so a failed scene leaves nothing half-written.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
+import math
+import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_yaws,
                               first_regions, reestimate_rounds)
+from semcorr.errors import CheckpointError, InputError, SemcorrError
 from semcorr.paths import atomic_write_bytes, atomic_write_text
+
+if TYPE_CHECKING:
+    from semcorr.types import Scene
 
 
 def _ply_bytes(points: np.ndarray, colour: tuple[int, int, int]) -> bytes:
@@ -69,99 +78,238 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``semcorr predict``; raises :class:`~semcorr.errors.SemcorrError` for bad input (``semcorr.cli.main``
+    prints it as one line)."""
     ns = _parser().parse_args(argv)
-    ckpt = Path(ns.ckpt)
-    if not ckpt.is_file():
-        print(f"semcorr predict: --ckpt {ckpt}: no such file", file=sys.stderr)
-        return 2
+    return _run(ns)
+
+
+# ------------------------------------------------------------------------------ checks before any work
+def _check_out_dir(path: Path, flag: str) -> None:
+    """``path`` is, or can become, a folder: neither it nor any existing parent is a file, and the nearest
+    existing folder is writable."""
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{flag} {path}: exists and is a file, not a folder; give a folder for the predictions "
+                         "(it is created when missing)")
+    parent = path
+    while not parent.exists():
+        if parent.parent == parent:
+            break
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{flag} {path}: {parent} is a file, so the folder cannot be created; give another folder")
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: cannot write into {parent} (permission denied)")
+
+
+def _output_dirs(ns: argparse.Namespace) -> list[Path]:
+    """The output folder of each scene, checked: ``--out/<scene name>`` (names must differ) or
+    ``<scene>/predictions``."""
+    names = [Path(p).resolve().name or str(p) for p in ns.scene]
+    seen: dict[str, str] = {}
+    for path, name in zip(ns.scene, names):
+        if name in seen:
+            same = Path(seen[name]).resolve() == Path(path).resolve()
+            raise InputError(f"--scene {path}: " + ("given twice" if same else
+                             f"has the same folder name {name!r} as --scene {seen[name]}, so their predictions "
+                             "would land in the same folder of --out") + "; give each scene once, with distinct names")
+        seen[name] = path
+    if ns.out:
+        out = Path(ns.out)
+        _check_out_dir(out, "--out")
+        dirs = [out / name for name in names]
+    else:
+        dirs = [Path(p) / "predictions" for p in ns.scene]
+    for d in dirs:
+        _check_out_dir(d, "--out" if ns.out else "output folder")
+    return dirs
+
+
+def _load_scenes(ns: argparse.Namespace) -> list[Scene]:
+    """Every scene, read and validated; the errors of all bad scenes in one line."""
+    from semcorr.perception.io import DataFormatError, load_scene
+
+    scenes, bad = [], []
+    for path in ns.scene:
+        try:
+            scenes.append(load_scene(path))
+        except DataFormatError as exc:
+            bad.append((path, exc))
+    if bad:
+        (path, exc), rest = bad[0], [str(p) for p, _ in bad[1:]]
+        more = f" (and {len(rest)} more bad scene{'s' if len(rest) > 1 else ''}: {'; '.join(rest)})" if rest else ""
+        raise InputError(f"--scene {path}: {exc}{more}")
+    return scenes
+
+
+def _load_demo(ns: argparse.Namespace) -> Any:
+    from semcorr.perception.io import DataFormatError, load_demonstration
+
     try:
-        return _run(ns, ckpt)
-    except (ValueError, FileNotFoundError, FileExistsError) as exc:
-        print(f"semcorr predict: {exc}", file=sys.stderr)
-        return 1
+        return load_demonstration(ns.demo)
+    except DataFormatError as exc:
+        raise InputError(f"--demo {ns.demo}: {exc}") from exc
 
 
-def _run(ns: argparse.Namespace, ckpt: Path) -> int:
-    import cv2
+def _check_plugin(kind: str, name: str, flag: str) -> None:
+    from semcorr.registry import get_kind
+
+    try:
+        get_kind(kind).canonical(name)
+    except SemcorrError as exc:
+        raise InputError(f"{flag} {name}: {exc}") from exc
+
+
+def _scene_geometry(path: str, scene: Scene) -> tuple[Any, Any, np.ndarray] | None:
+    """The whole observed clouds and the up direction of a scene with both masks (None without): computed
+    before the model is loaded, so a scene whose masks hold too few valid points or that has no table
+    is refused at once."""
+    from semcorr.inference import scene_up
+    from semcorr.perception.pipeline import cloud_from_scene
+
+    if scene.mask_a is None or scene.mask_b is None:
+        return None
+    try:
+        full_a = cloud_from_scene(scene, scene.mask_a, None)
+        full_b = cloud_from_scene(scene, scene.mask_b, None)
+        return full_a, full_b, scene_up(scene)
+    except (SemcorrError, ValueError) as exc:  # the scene's data cannot be used (too few points, no table)
+        raise InputError(f"--scene {path}: {exc}") from exc
+
+
+def _run(ns: argparse.Namespace) -> int:
+    from semcorr.model.checkpoint import check_file
+
+    ckpt = check_file(ns.ckpt)
+    if ns.reestimate is not None and ns.reestimate < 0:
+        raise InputError(f"--reestimate must be >= 0, got {ns.reestimate}")
+    try:
+        check_yaws(ns.yaws, "--yaws")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    if not math.isfinite(ns.d_thres) or ns.d_thres <= 0:
+        raise InputError(f"--d-thres must be a positive distance in metres, got {ns.d_thres}")
+    out_dirs = _output_dirs(ns)
+    scenes = _load_scenes(ns)  # the cheap checks first: a mistyped path fails in a moment
+    _check_plugin("roi_estimators", ns.roi_estimator, "--roi-estimator")
+    _check_plugin("trackers", ns.tracker, "--tracker")
+    demo = _load_demo(ns)
+    geometry = [_scene_geometry(path, scene) for path, scene in zip(ns.scene, scenes)]
+    return _predict(ns, ckpt, scenes, demo, geometry, out_dirs)
+
+
+def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any, geometry: list,
+             out_dirs: list[Path]) -> int:
     from rich.progress import track
 
-    from semcorr.geometry import transform_points
-    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
-                                   transfer_regions, whole_object_regions)
-    from semcorr.model.module import CrossPoseModule
-    from semcorr.perception.io import load_demonstration, load_scene
-    from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
+    from semcorr.model.checkpoint import load_module
+    from semcorr.perception.pipeline import process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
 
-    if ns.reestimate is not None and ns.reestimate < 0:
-        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
-    check_yaws(ns.yaws, "--yaws")
-    module = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu")
+    module = load_module(ckpt, map_location="cpu")
     hp = module.hparams
     objects = hp.get("objects", "region")
     try:
         novel_roi = first_regions(objects, ns.novel_roi)
     except ValueError as exc:
-        raise ValueError(f"{ckpt}: {exc}") from None
+        raise InputError(f"{ckpt}: {exc}") from None
     rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate, objects)
     if module.feature_dim and not hp.get("backbone"):
-        raise ValueError(f"{ckpt}: the checkpoint has {module.feature_dim}-dimensional features but does not say "
-                         "which backbone made them (hparams.backbone); retrain with a current semcorr")
-    backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
-    demo = load_demonstration(ns.demo)
-    roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
-    roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
-    matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
-    scenes = [load_scene(path) for path in ns.scene]  # validate every scene before writing anything
-    demo_features: tuple[np.ndarray, np.ndarray] | None = None
-    written = []
-    for path, scene in track(list(zip(ns.scene, scenes)), description="predicting", transient=True):
-        out = Path(ns.out) / Path(path).name if ns.out else Path(path) / "predictions"
-        masks_from = "given"
-        if scene.mask_a is None or scene.mask_b is None:
-            from semcorr.perception.pipeline import demo_clouds
-            from semcorr.perception.segment import segment_scene
+        raise CheckpointError(f"checkpoint {ckpt}: the model takes {module.feature_dim}-dimensional features but the "
+                              "checkpoint does not say which backbone made them (hparams.backbone); retrain with a "
+                              "current semcorr")
+    if module.feature_dim:
+        _check_plugin("backbones", hp["backbone"], f"checkpoint {ckpt}: its backbone")
+    if novel_roi == "matcher":
+        _check_plugin("part_matchers", ns.part_matcher, "--part-matcher")
 
-            seg_backbone = backbone if backbone is not None else create_backbone(DEFAULT_BACKBONE)
-            if demo_features is None:
-                whole_a, whole_b = demo_clouds(demo, seg_backbone)
-                demo_features = (whole_a.features, whole_b.features)
-            scene = segment_scene(scene, seg_backbone, *demo_features)
-            masks_from = "plane_cluster"
-        up = scene_up(scene)
-        if novel_roi == "whole":
-            regions = whole_object_regions(scene)
-        else:
-            regions = transfer_regions(matcher, demo, roi, scene, up=up)
-        full_a = cloud_from_scene(scene, scene.mask_a, None)
-        full_b = cloud_from_scene(scene, scene.mask_b, None)
-        prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                           clouds=(full_a, full_b), up=up, yaws=ns.yaws)
-        refinement: dict[str, Any] | None = None
-        if ns.refine:
-            refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
-        T = prediction.T_goal_from_observed
-        picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
-        ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
-        record = {
-            "scene": str(path), "checkpoint": str(ckpt), "model": hp["model"], "backbone": hp.get("backbone"),
-            "objects": objects,
-            "T_goal_from_observed": T.tolist(),
-            "frame": "camera (OpenCV: x right, y down, z forward), metres",
-            "object_masks": masks_from,
-            "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
-            "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
-                        "score_manipulandum": regions.score_b},
-            "reestimation": prediction.info.get("reestimation", []),
-            "test_yaws": prediction.info["yaws"],
-            "refinement": refinement,
-        }
-        if ns.ply:
-            moved = transform_points(T, full_a.points)
-            atomic_write_bytes(out / "manipulator_predicted.ply", _ply_bytes(moved, (255, 150, 0)))
-            atomic_write_bytes(out / "manipulandum.ply", _ply_bytes(full_b.points, (0, 220, 255)))
-        atomic_write_bytes(out / "prediction.png", png.tobytes())
-        atomic_write_text(out / "prediction.json", json.dumps(record, indent=2))
-        written.append(out)
+    backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
+    roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
+    try:
+        roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
+    except SemcorrError:
+        raise
+    except ValueError as exc:  # the demonstration's data cannot be used (no table, objects never meet, …)
+        raise InputError(f"--demo {ns.demo}: {exc}") from exc
+    matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
+    demo_features: tuple[np.ndarray, np.ndarray] | None = None
+    items = list(zip(ns.scene, scenes, geometry, out_dirs))
+    for path, scene, geo, out in track(items, description="predicting", transient=True):
+        try:
+            record, files, demo_features = _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi,
+                                                        backbone, roi_estimator, matcher, scene, geo, path,
+                                                        demo_features)
+        except (SemcorrError, ValueError) as exc:  # the scene cannot be used (segmentation, regions off the objects)
+            raise InputError(f"--scene {path}: {exc}") from exc
+        try:
+            for name, data in files.items():
+                atomic_write_bytes(out / name, data)
+            atomic_write_text(out / "prediction.json", json.dumps(record, indent=2))  # last: its presence = complete
+        except OSError as exc:  # a full disk, a folder made read-only meanwhile
+            raise InputError(f"cannot write the predictions of --scene {path} into {out}: {exc.strerror or exc}") from exc
         print(f"{scene.name}: {out / 'prediction.json'}")
     return 0
+
+
+def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbone, roi_estimator, matcher,
+                 scene, geo, path, demo_features) -> tuple[dict[str, Any], dict[str, bytes], Any]:
+    """(prediction.json record, {file name: bytes}, the demo's object features for segmentation, computed
+    on the first scene that needs them) of one scene; nothing is written here."""
+    import cv2
+
+    from semcorr.geometry import transform_points
+    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
+                                   transfer_regions, whole_object_regions)
+    from semcorr.perception.pipeline import cloud_from_scene
+    from semcorr.registry import create_backbone
+
+    hp = module.hparams
+    masks_from = "given"
+    if geo is None:
+        from semcorr.perception.pipeline import demo_clouds
+        from semcorr.perception.segment import segment_scene
+
+        seg_backbone = backbone if backbone is not None else create_backbone(DEFAULT_BACKBONE)
+        if demo_features is None:
+            whole_a, whole_b = demo_clouds(demo, seg_backbone)
+            demo_features = (whole_a.features, whole_b.features)
+        scene = segment_scene(scene, seg_backbone, *demo_features)
+        masks_from = "plane_cluster"
+        full_a = cloud_from_scene(scene, scene.mask_a, None)
+        full_b = cloud_from_scene(scene, scene.mask_b, None)
+        up = scene_up(scene)
+    else:
+        full_a, full_b, up = geo
+    if novel_roi == "whole":
+        regions = whole_object_regions(scene)
+    else:
+        regions = transfer_regions(matcher, demo, roi, scene, up=up)
+    prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
+                                       clouds=(full_a, full_b), up=up, yaws=ns.yaws)
+    refinement: dict[str, Any] | None = None
+    if ns.refine:
+        refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
+    T = prediction.T_goal_from_observed
+    picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - OpenCV encodes any uint8 RGB image
+        raise RuntimeError("cv2 failed to encode prediction.png")
+    record = {
+        "scene": str(path), "checkpoint": str(ckpt), "model": hp.get("model", "semcorr"),
+        "backbone": hp.get("backbone"), "objects": objects,
+        "T_goal_from_observed": T.tolist(),
+        "frame": "camera (OpenCV: x right, y down, z forward), metres",
+        "object_masks": masks_from,
+        "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
+        "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
+                    "score_manipulandum": regions.score_b},
+        "reestimation": prediction.info.get("reestimation", []),
+        "test_yaws": prediction.info["yaws"],
+        "refinement": refinement,
+    }
+    files = {"prediction.png": png.tobytes()}
+    if ns.ply:
+        moved = transform_points(T, full_a.points)
+        files["manipulator_predicted.ply"] = _ply_bytes(moved, (255, 150, 0))
+        files["manipulandum.ply"] = _ply_bytes(full_b.points, (0, 220, 255))
+    return record, files, demo_features

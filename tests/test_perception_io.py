@@ -150,7 +150,7 @@ def test_bad_files(demo_dir):
     # 8-bit depth PNG
     orig = (d / "frames/000001_depth.png").read_bytes()
     cv2.imwrite(str(d / "frames/000001_depth.png"), np.full((H, W), 100, np.uint8))
-    with pytest.raises(DataFormatError, match=r"000001_depth.png: depth PNG is uint8 \(8-bit\)"):
+    with pytest.raises(DataFormatError, match=r"000001_depth.png \(field \"frames\[1\].depth\" of demo.json\): depth PNG is uint8 \(8-bit\)"):
         load_demonstration(d)
     # 3-channel depth PNG
     cv2.imwrite(str(d / "frames/000001_depth.png"), np.full((H, W, 3), 100, np.uint16))
@@ -158,19 +158,19 @@ def test_bad_files(demo_dir):
         load_demonstration(d)
     # all-invalid depth
     cv2.imwrite(str(d / "frames/000001_depth.png"), np.zeros((H, W), np.uint16))
-    with pytest.raises(DataFormatError, match="000001_depth.png: depth is invalid everywhere"):
+    with pytest.raises(DataFormatError, match=r"000001_depth.png \(field .*\): depth is invalid everywhere"):
         load_demonstration(d)
     # size mismatch
     cv2.imwrite(str(d / "frames/000001_depth.png"), np.full((H, W + 2), 900, np.uint16))
-    with pytest.raises(DataFormatError, match=r"000001_depth.png: depth image is 66x48 .* intrinsics say 64x48"):
+    with pytest.raises(DataFormatError, match=r"000001_depth.png \(field .*\): depth image is 66x48 .* intrinsics say 64x48"):
         load_demonstration(d)
     (d / "frames/000001_depth.png").write_bytes(orig)
     load_demonstration(d)  # restored: valid again
     Image.fromarray(np.zeros((H + 1, W, 3), np.uint8)).save(d / "frames/000002_color.png")
-    with pytest.raises(DataFormatError, match="000002_color.png: colour image is 64x49"):
+    with pytest.raises(DataFormatError, match=r"000002_color.png \(field \"frames\[2\].color\" of demo.json\): colour image is 64x49"):
         load_demonstration(d)
     Image.fromarray(np.zeros((H, W), np.uint8)).save(d / "frames/000002_color.png")
-    with pytest.raises(DataFormatError, match="000002_color.png: colour image mode is 'L'"):
+    with pytest.raises(DataFormatError, match=r"000002_color.png \(field .*\): colour image mode is 'L'"):
         load_demonstration(d)
     (d / "frames/000002_color.png").unlink()
     with pytest.raises(DataFormatError, match=r"frames\[2\].color.* does not exist"):
@@ -244,3 +244,140 @@ def test_missing_demo_json(tmp_path):
     with pytest.raises(DataFormatError, match="demo.json: file not found"):
         load_demonstration(tmp_path)
     shutil.rmtree(tmp_path)
+
+
+def _scene_dir(tmp_path, encoding="png_uint16", **kw):
+    demo = make_demo(1)
+    scene = Scene(demo.frames[0], INTR, demo.mask_a, demo.mask_b, "s", {"k": 1})
+    return save_scene(scene, tmp_path / "scene", depth_encoding=encoding, **kw)
+
+
+def _edit(path, name, edit):
+    spec = json.loads((path / name).read_text())
+    edit(spec)
+    (path / name).write_text(json.dumps(spec))
+
+
+def test_meta_is_optional_everywhere(tmp_path, demo_dir):
+    _edit(demo_dir, "demo.json", lambda s: s.pop("meta"))
+    assert load_demonstration(demo_dir).meta == {}
+    _edit(demo_dir, "demo.json", lambda s: s.update(meta=None))
+    assert load_demonstration(demo_dir).meta == {}
+    scene_dir = _scene_dir(tmp_path)
+    _edit(scene_dir, "scene.json", lambda s: s.pop("meta"))
+    scene = load_scene(scene_dir)
+    assert scene.meta == {}
+    scene.meta = None  # an in-memory scene or demo without meta is written with an empty one
+    back = load_scene(save_scene(scene, tmp_path / "again"))
+    assert back.meta == {} and json.loads((tmp_path / "again" / "scene.json").read_text())["meta"] == {}
+    demo = make_demo()
+    demo.meta = None
+    assert load_demonstration(save_demonstration(demo, tmp_path / "d2")).meta == {}
+
+
+@pytest.mark.parametrize(
+    "name,edit,message",
+    [
+        ("scene.json", lambda s: s.update(mask=s.pop("masks")), 'unknown field "mask" in the top level; did you mean "masks"?'),
+        ("scene.json", lambda s: s.update(colour="color.png"), 'unknown field "colour"'),
+        ("scene.json", lambda s: s["masks"].update(manipulater="mask_manipulator.png"),
+         'unknown field "masks.manipulater" in "masks"; did you mean "manipulator"?'),
+        ("scene.json", lambda s: s["intrinsics"].update(fxx=1.0), 'unknown field "intrinsics.fxx"'),
+        ("scene.json", lambda s: s["depth"].update(scael=0.001), 'did you mean "scale"?'),
+        ("demo.json", lambda s: s.update(frame=s["frames"]), 'unknown field "frame" in the top level; did you mean "frames"?'),
+        ("demo.json", lambda s: s["frames"][1].update(colour="x.png"),
+         'unknown field "frames[1].colour" in "frames[1]"; did you mean "color"?'),
+        ("demo.json", lambda s: s["poses"].update(manipulandun="poses_manipulandum.npy"), 'did you mean "manipulandum"?'),
+        ("demo.json", lambda s: s.update(notes="free text"), 'Free-form information belongs in "meta"'),
+    ],
+)
+def test_unknown_fields_are_refused_with_the_closest_name(tmp_path, demo_dir, name, edit, message):
+    path = _scene_dir(tmp_path) if name == "scene.json" else demo_dir
+    load = load_scene if name == "scene.json" else load_demonstration
+    load(path)  # valid before the edit
+    _edit(path, name, edit)
+    with pytest.raises(DataFormatError) as exc:
+        load(path)
+    assert message in str(exc.value) and name in str(exc.value)
+
+
+def test_meta_may_hold_anything(demo_dir):
+    _edit(demo_dir, "demo.json", lambda s: s.update(meta={"mask": 1, "frames": [], "nested": {"x": [1, None]}}))
+    assert load_demonstration(demo_dir).meta["mask"] == 1
+
+
+def test_negative_depth_is_refused_with_the_file_and_the_count(tmp_path):
+    scene_dir = _scene_dir(tmp_path, "npy_float32")
+    depth = np.load(scene_dir / "depth.npy")
+    depth[:2, :5] = -0.25  # 10 negative pixels
+    np.save(scene_dir / "depth.npy", depth)
+    with pytest.raises(DataFormatError) as exc:
+        load_scene(scene_dir)
+    msg = str(exc.value)
+    assert "depth.npy" in msg and 'field "depth_file"' in msg and "10 of 3072 depth pixels are negative" in msg
+    assert "min -0.25 m" in msg
+    depth[:2, :5] = np.nan  # NaN and inf are invalid pixels, not errors
+    depth[2, :3] = np.inf
+    np.save(scene_dir / "depth.npy", depth)
+    back = load_scene(scene_dir).frame.depth
+    assert (back[:2, :5] == 0).all() and (back[2, :3] == 0).all() and (back[2, 3:] > 0).all()
+    # the writer refuses it too
+    demo = make_demo(1)
+    demo.frames[0].depth[0, 0] = -1.0
+    with pytest.raises(DataFormatError, match=r"frames\[0\].depth: 1 of 3072 depth pixels are negative"):
+        save_demonstration(demo, tmp_path / "neg")
+    assert not (tmp_path / "neg").exists()
+
+
+def test_identical_or_overlapping_masks_are_refused(tmp_path, demo_dir):
+    _edit(demo_dir, "demo.json", lambda s: s["masks"].update(manipulandum="masks/manipulator.png"))
+    with pytest.raises(DataFormatError, match="demo.json, masks: the manipulator and manipulandum masks are identical"):
+        load_demonstration(demo_dir)
+    scene_dir = _scene_dir(tmp_path)
+    m = np.zeros((H, W), np.uint8)
+    m[10:20, 5:16] = 255  # the manipulator's mask and one more column: IoU 10/11
+    Image.fromarray(m).save(scene_dir / "mask_manipulandum.png")
+    with pytest.raises(DataFormatError, match=r"scene.json, masks: .* overlap on 100 pixels \(IoU 0.91\)"):
+        load_scene(scene_dir)
+    m[:] = 0
+    m[19:30, 14:40] = 255  # touching the manipulator's corner: fine
+    Image.fromarray(m).save(scene_dir / "mask_manipulandum.png")
+    load_scene(scene_dir)
+    demo = make_demo()
+    demo.mask_b = demo.mask_a.copy()
+    with pytest.raises(DataFormatError, match="masks are identical"):
+        save_demonstration(demo, tmp_path / "same")
+    assert not (tmp_path / "same").exists()
+
+
+@pytest.mark.parametrize(
+    "rel,field,damage,message",
+    [
+        ("frames/000001_color.png", "frames[1].color", "truncate", "the colour image cannot be decoded"),
+        ("frames/000001_color.png", "frames[1].color", "text", "not an image file"),
+        ("frames/000002_depth.png", "frames[2].depth", "truncate", "the depth PNG cannot be decoded"),
+        ("frames/000002_depth.png", "frames[2].depth", "text", "the depth PNG cannot be decoded"),
+        ("masks/manipulandum.png", "masks.manipulandum", "truncate", "the mask cannot be decoded"),
+        ("masks/manipulator.png", "masks.manipulator", "empty", "not an image file (0 bytes"),
+        ("poses_manipulator.npy", "poses.manipulator", "truncate", "cannot read the poses .npy"),
+    ],
+)
+def test_damaged_files_name_the_file_and_the_field(demo_dir, rel, field, damage, message):
+    path = demo_dir / rel
+    data = path.read_bytes()
+    path.write_bytes({"truncate": data[: len(data) * 2 // 3], "text": b"not an image\n", "empty": b""}[damage])
+    with pytest.raises(DataFormatError) as exc:
+        load_demonstration(demo_dir)
+    assert str(exc.value).startswith(f'{path} (field "{field}" of demo.json): ')
+    assert message in str(exc.value)
+
+
+def test_json_that_is_not_text_or_a_folder_that_is_not_there(tmp_path, demo_dir):
+    (demo_dir / "demo.json").write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(DataFormatError, match=r"demo.json: not UTF-8 text \(byte 0\)"):
+        load_demonstration(demo_dir)
+    with pytest.raises(DataFormatError, match="no_such_scene: no such folder"):
+        load_scene(tmp_path / "no_such_scene")
+    (tmp_path / "a_file").write_text("x")
+    with pytest.raises(DataFormatError, match="a_file: not a folder"):
+        load_scene(tmp_path / "a_file")

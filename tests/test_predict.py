@@ -123,7 +123,8 @@ def test_predict_segments_a_scene_without_masks(trained):
 def test_predict_missing_checkpoint_is_a_clear_error(tmp_path, capsys):
     rc = main(["predict", "--ckpt", str(tmp_path / "nope.ckpt"), "--demo", "d", "--scene", "s"])
     assert rc == 2
-    assert "nope.ckpt: no such file" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nope.ckpt: no such file" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.slow
@@ -141,7 +142,7 @@ def test_predict_bad_scene_writes_nothing(trained, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"),
                "--scene", str(trained / "scene"), str(tmp_path / "missing_scene"), "--out", str(out)])
-    assert rc == 1
+    assert rc == 2
     assert "missing_scene" in capsys.readouterr().err
     assert not out.exists()
 
@@ -266,5 +267,71 @@ def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
     refused = tmp_path / "refused"
     rc = main(["predict", "--ckpt", str(ckpt), "--demo", str(trained / "demo"), "--scene", str(trained / "scene"),
                "--out", str(refused), "--novel-roi", "matcher"])
-    assert rc == 1 and "trained on the whole objects" in capsys.readouterr().err
+    assert rc == 2 and "trained on the whole objects" in capsys.readouterr().err
     assert not refused.exists()
+
+
+def test_picture_colours_avoid_the_scene_and_each_other():
+    from semcorr.inference import MIN_DRAWING_CONTRAST, _lab, picture_colours
+
+    image = np.zeros((60, 80, 3), np.uint8)
+    image[:, :40] = (255, 255, 0)  # a yellow and a magenta scene
+    image[:, 40:] = (255, 0, 255)
+    mask = np.zeros((60, 80), bool)
+    mask[10:20, 50:60] = True
+    colours = picture_colours(image, [mask], 3)
+    assert (255, 255, 0) not in colours and (255, 0, 255) not in colours and len(set(colours)) == 3
+    lab = _lab(np.asarray(colours))
+    assert min(np.linalg.norm(lab[i] - lab[j]) for i in range(3) for j in range(i)) >= MIN_DRAWING_CONTRAST
+    image[mask] = colours[0]  # a small object in the first choice's colour pushes the choice away
+    assert picture_colours(image, [mask], 1)[0] != colours[0]
+
+
+def _boxes_scene():
+    """A 320x240 table with a magenta box (manipulator) and a green one, seen from above at 1 m."""
+    from semcorr.types import Intrinsics, RGBDFrame, Scene
+
+    h, w = 240, 320
+    depth = np.full((h, w), 1.0, np.float32)
+    color = np.zeros((h, w, 3), np.uint8)
+    color[:] = (90, 60, 30)  # brown table
+    a, b = np.zeros((h, w), bool), np.zeros((h, w), bool)
+    a[90:150, 60:120], b[90:150, 200:260] = True, True
+    depth[a], depth[b] = 0.9, 0.92
+    color[a], color[b] = (230, 0, 230), (0, 170, 60)
+    return Scene(RGBDFrame(color, depth), Intrinsics(300.0, 300.0, 159.5, 119.5, w, h), a, b, "boxes")
+
+
+def test_prediction_picture_has_a_legend_and_colours_no_object_has():
+    """The picture draws the predicted manipulator in a colour far from both objects' (here one is
+    magenta, the usual overlay colour), outlines the regions, and carries a legend: white text on a dark
+    panel in an image corner (the dimmed scene itself has no pixel brighter than 141)."""
+    from semcorr.inference import NovelRegions, Prediction, _lab, draw_prediction, picture_colours
+    from semcorr.perception.pipeline import cloud_from_scene
+
+    scene = _boxes_scene()
+    full_a = cloud_from_scene(scene, scene.mask_a, None)
+    roi = scene.mask_a.copy()
+    roi[:, 100:] = False
+    T = np.eye(4)
+    T[0, 3] = 0.42  # 42 cm to the right (140 px at 0.9 m): onto the green box
+    prediction = Prediction(T, cloud_from_scene(scene, roi, None), full_a, NovelRegions(roi, scene.mask_b.copy()))
+    picture = draw_prediction(scene, prediction, full_a.points, text="boxes")
+    assert picture.shape == (240, 320, 3) and picture.dtype == np.uint8
+
+    c_pred = picture_colours(scene.frame.color, [scene.mask_a, scene.mask_b, roi, scene.mask_b])[0]
+    for obj in (scene.mask_a, scene.mask_b):
+        assert np.linalg.norm(_lab(np.asarray(c_pred)) - _lab(scene.frame.color[obj][:1])) > 60
+    # the moved manipulator is drawn in that colour (shaded by depth: a multiple of it)
+    moved = np.zeros((240, 320), bool)
+    moved[100:140, 206:234] = True  # inside where the box lands, clear of the region outlines
+    px = picture[moved].astype(float)
+    scale = px @ np.asarray(c_pred, float) / float(np.dot(c_pred, c_pred))
+    assert np.abs(px - scale[:, None] * np.asarray(c_pred, float)).max() < 3 and scale.min() > 0.6
+
+    bright = (picture >= 230).all(axis=2)
+    assert bright.sum() > 100, "no legend text"
+    rows, cols = np.nonzero(bright)
+    assert rows.max() - rows.min() < 120  # one panel, in a corner
+    assert (rows.min() < 10 or rows.max() > 230) and (cols.min() < 10 or cols.max() > 310)
+    assert not bright[scene.mask_a | scene.mask_b].any()  # the panel leaves the objects visible

@@ -1,7 +1,10 @@
 """On-disk format of demonstrations (``semcorr.demo/1``) and novel scenes (``semcorr.scene/1``).
 
 The format is documented for people writing it by hand in ``docs/data-format.md``. The loaders validate
-everything and raise :class:`DataFormatError` (a ``ValueError``) naming the file, the field and the fix.
+everything and raise :class:`DataFormatError` (a :class:`~semcorr.errors.SemcorrError` and a ``ValueError``)
+naming the file, the field and the fix: JSON fields the format does not define are refused (with the
+closest known name), unreadable or truncated images name the field that points to them, negative depth and
+a manipulator mask that is the manipulandum's are refused.
 The writers validate the in-memory data the same way and write atomically (a temporary folder, then a
 rename), so a reader never sees half a demonstration.
 """
@@ -18,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from semcorr.errors import InputError
 from semcorr.types import Demonstration, Intrinsics, RGBDFrame, Scene
 
 DEMO_FORMAT = "semcorr.demo/1"
@@ -27,9 +31,18 @@ DEPTH_ENCODINGS = ("png_uint16", "npy_float32")
 MEDIAN_DEPTH_RANGE = (0.01, 20.0)
 #: tolerance on ``R^T R = I`` for poses
 ROTATION_TOL = 1e-4
+#: the two object masks may overlap on a few boundary pixels, not be (nearly) the same region
+MAX_MASK_IOU = 0.5
+#: the fields each JSON object of the format may have (``meta`` is free-form and not checked inside)
+INTRINSICS_FIELDS = ("fx", "fy", "cx", "cy", "width", "height")
+DEPTH_FIELDS = ("encoding", "scale")
+ROLE_FIELDS = ("manipulator", "manipulandum")
+FRAME_FIELDS = ("color", "depth")
+DEMO_FIELDS = ("format", "intrinsics", "depth", "frames", "masks", "poses", "meta")
+SCENE_FIELDS = ("format", "intrinsics", "depth", "color", "depth_file", "masks", "meta")
 
 
-class DataFormatError(ValueError):
+class DataFormatError(InputError):
     """A demonstration or scene on disk (or in memory, before writing) breaks the format."""
 
 
@@ -38,25 +51,62 @@ def _fail(where: str, msg: str) -> DataFormatError:
     return DataFormatError(f"{where}: {msg}")
 
 
+def _finite_number(v: Any) -> float | None:
+    """``v`` as a finite float, or None when it is not a JSON number (``true`` is not one) or not finite."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:  # an integer beyond the float range
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _short(v: Any, limit: int = 60) -> str:
+    """``repr(v)``, cut to ``limit`` characters for a one-line message."""
+    text = repr(v)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_fields(obj: dict, known: tuple[str, ...], where: str, field: str = "") -> None:
+    """Refuse keys of the JSON object ``obj`` (field ``field`` of the file ``where``; "" = the top level)
+    that the format does not define, suggesting the closest known name: a typo must not silently change
+    what is loaded (``"mask"`` for ``"masks"`` would drop the masks)."""
+    import difflib
+
+    unknown = [k for k in obj if k not in known]
+    if not unknown:
+        return
+    k = _short(unknown[0])[1:-1]
+    close = difflib.get_close_matches(str(unknown[0]), known, n=1, cutoff=0.6)
+    inside = f'"{field}"' if field else "the top level"
+    hint = f'did you mean "{close[0]}"? ' if close else ""
+    more = f" ({len(unknown) - 1} more unknown: {', '.join(map(_short, unknown[1:4]))})" if len(unknown) > 1 else ""
+    extra = ' Free-form information belongs in "meta".' if not field else ""
+    raise _fail(where, f'unknown field "{f"{field}." if field else ""}{k}" in {inside}{more}; {hint}the known '
+                f'fields are {", ".join(known)}.{extra}')
+
+
 def parse_intrinsics(d: Any, where: str) -> Intrinsics:
     """Validated :class:`Intrinsics` from the ``"intrinsics"`` JSON object (``where`` names the file)."""
     if not isinstance(d, dict):
         raise _fail(where, 'field "intrinsics" is missing or not an object; give {"fx", "fy", "cx", "cy", '
                     '"width", "height"} in pixels')
-    missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in d]
+    check_fields(d, INTRINSICS_FIELDS, where, "intrinsics")
+    missing = [k for k in INTRINSICS_FIELDS if k not in d]
     if missing:
         raise _fail(where, f'"intrinsics" lacks {", ".join(missing)} (pixels; width/height of the images)')
     for k in ("width", "height"):
-        v = d[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or int(v) <= 0:
-            raise _fail(where, f'"intrinsics.{k}" must be a positive integer number of pixels, got {v!r}')
+        v = _finite_number(d[k])
+        if v is None or v != int(v) or v <= 0:
+            raise _fail(where, f'"intrinsics.{k}" must be a positive integer number of pixels, got {_short(d[k])}')
     w, h = int(d["width"]), int(d["height"])
     vals = {}
     for k in ("fx", "fy", "cx", "cy"):
-        v = d[k]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise _fail(where, f'"intrinsics.{k}" must be a finite number of pixels, got {v!r}')
-        vals[k] = float(v)
+        v = _finite_number(d[k])
+        if v is None:
+            raise _fail(where, f'"intrinsics.{k}" must be a finite number of pixels, got {_short(d[k])}')
+        vals[k] = v
     for k in ("fx", "fy"):
         if vals[k] <= 0:
             raise _fail(where, f'"intrinsics.{k}" = {vals[k]} must be a positive focal length in pixels')
@@ -83,18 +133,30 @@ def parse_depth_spec(d: Any, where: str) -> tuple[str, float]:
     if not isinstance(d, dict):
         raise _fail(where, 'field "depth" is missing or not an object; give {"encoding": "png_uint16", '
                     '"scale": 0.001} or {"encoding": "npy_float32"}')
+    check_fields(d, DEPTH_FIELDS, where, "depth")
     enc = d.get("encoding")
-    if enc not in DEPTH_ENCODINGS:
-        raise _fail(where, f'"depth.encoding" = {enc!r}; must be one of {", ".join(DEPTH_ENCODINGS)}')
-    scale = d.get("scale", 0.001 if enc == "png_uint16" else 1.0)
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale <= 0:
+    if not isinstance(enc, str) or enc not in DEPTH_ENCODINGS:
+        raise _fail(where, f'"depth.encoding" = {_short(enc)}; must be one of {", ".join(DEPTH_ENCODINGS)}')
+    raw = d.get("scale", 0.001 if enc == "png_uint16" else 1.0)
+    scale = _finite_number(raw)
+    if scale is None or scale <= 0:
         raise _fail(where, f'"depth.scale" must be a positive number (metres per PNG unit, 0.001 for '
-                    f"millimetres), got {scale!r}")
-    return enc, float(scale)
+                    f"millimetres), got {_short(raw)}")
+    return enc, scale
 
 
 def check_depth(depth: np.ndarray, where: str, scale_hint: str = "") -> None:
-    """Depth (H, W) metres: not all invalid, median of valid values plausible."""
+    """Depth (H, W) metres: no negative value, not all invalid, median of valid values plausible.
+
+    Depth is a distance along the optical axis: a negative value is not a measurement but a broken
+    conversion (a signed type, an offset, a disparity map), so it is refused, with the count and the most
+    negative value, rather than guessed at. Invalid pixels are 0 (or NaN/inf in ``.npy``)."""
+    negative = np.isfinite(depth) & (depth < 0)
+    if negative.any():
+        n = int(negative.sum())
+        raise _fail(where, f"{n} of {depth.size} depth pixels are negative (min {float(depth[negative].min()):.4g} m); "
+                    "depth is the distance in front of the camera, >= 0: mark invalid pixels with 0 (or NaN in "
+                    ".npy) and check the conversion (a signed type, an offset or a disparity map?)")
     valid = np.isfinite(depth) & (depth > 0)
     if not valid.any():
         raise _fail(where, "depth is invalid everywhere (all 0 or NaN)")
@@ -122,6 +184,18 @@ def check_mask(mask: np.ndarray, shape: tuple[int, int], where: str, depth: np.n
             raise _fail(where, "mask does not overlap any valid depth pixel of the first frame (is it the "
                         "right mask / frame, or flipped?)")
     return mask
+
+
+def check_mask_pair(mask_a: np.ndarray, mask_b: np.ndarray, where: str) -> None:
+    """The manipulator's and the manipulandum's masks must mark different objects: refused when they are
+    identical or overlap with an IoU above :data:`MAX_MASK_IOU` (the same file given twice, or one object
+    masked twice)."""
+    a, b = np.asarray(mask_a, bool), np.asarray(mask_b, bool)
+    inter, union = int((a & b).sum()), int((a | b).sum())
+    if union and inter / union > MAX_MASK_IOU:
+        same = "are identical" if inter == union else f"overlap on {inter} pixels (IoU {inter / union:.2f})"
+        raise _fail(where, f"the manipulator and manipulandum masks {same}; each must mark its own object "
+                    "(the one that moves, the one it interacts with)")
 
 
 def check_poses(poses: Any, n_frames: int, where: str) -> np.ndarray:
@@ -178,75 +252,113 @@ def check_depth_array(depth: np.ndarray, shape: tuple[int, int], where: str) -> 
 # ----------------------------------------------------------------------------------------- file reading
 def _resolve(root: Path, rel: Any, where: str, field: str) -> Path:
     if not isinstance(rel, str) or not rel:
-        raise _fail(where, f'"{field}" must be a file path relative to {root}, got {rel!r}')
-    path = (root / rel) if not os.path.isabs(rel) else Path(rel)
-    if not path.is_file():
-        raise _fail(where, f'"{field}" = {rel!r}: file {path} does not exist')
+        raise _fail(where, f'"{field}" must be a file path relative to {root}, got {_short(rel)}')
+    try:
+        path = (root / rel) if not os.path.isabs(rel) else Path(rel)
+        exists = path.is_file()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise _fail(where, f'"{field}" = {_short(rel)} is not a usable file path ({exc})') from None
+    if not exists:
+        what = "is a folder, not a file" if path.is_dir() else "does not exist"
+        raise _fail(where, f'"{field}" = {_short(rel)}: file {path} {what}')
     return path
 
 
-def read_color(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) uint8 RGB from an 8-bit RGB PNG (or JPEG)."""
-    from PIL import Image
-
-    with Image.open(path) as im:
-        if im.mode != "RGB":
-            raise _fail(str(path), f"colour image mode is {im.mode!r}; it must be 8-bit RGB (convert it, e.g. "
-                        "PIL Image.convert('RGB'))")
-        color = np.asarray(im, dtype=np.uint8).copy()
-    return check_color(color, shape, str(path))
+def _pointed_by(path: Path, field: str | None, where: str | None) -> str:
+    """``'frames/0_color.png (field "frames[0].color" of demo.json)'``: the file and what points to it."""
+    return f'{path} (field "{field}" of {Path(where).name})' if field and where else str(path)
 
 
-def read_mask(path: Path, shape: tuple[int, int], depth: np.ndarray | None) -> np.ndarray:
+def _open_image(path: Path, what: str, shape: tuple[int, int], field: str | None, where: str | None) -> Any:
+    """Decode the image file ``path`` with PIL: (PIL image, already loaded); a file that is not an image,
+    is truncated or has the wrong size is a :class:`DataFormatError` naming the file and ``field``."""
+    from PIL import Image, UnidentifiedImageError
+
+    loc = _pointed_by(path, field, where)
+    try:
+        im = Image.open(path)
+    except UnidentifiedImageError:
+        raise _fail(loc, f"not an image file ({path.stat().st_size} bytes that no image format reads); the {what} "
+                    "must be a PNG (see docs/data-format.md)") from None
+    except Image.DecompressionBombError as exc:
+        raise _fail(loc, f"the {what} is far too large ({exc})") from None
+    except OSError as exc:
+        raise _fail(loc, f"cannot open the {what}: {exc.strerror or exc}") from None
+    with im:
+        if (im.height, im.width) != tuple(shape):
+            raise _fail(loc, f"{what} is {im.width}x{im.height} (WxH) but the intrinsics say {shape[1]}x{shape[0]}")
+        try:
+            im.load()
+        except Exception as exc:  # PIL's decoders raise OSError, SyntaxError, ValueError, EOFError, …
+            reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+            raise _fail(loc, f"the {what} cannot be decoded ({reason}): the file is truncated or damaged; write it "
+                        "again") from None
+        return im.copy()  # decoded: usable after the file is closed
+
+
+def read_color(path: Path, shape: tuple[int, int], field: str | None = None, where: str | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from an 8-bit RGB PNG (or JPEG). ``field``/``where``: the JSON field and file
+    that name ``path``, for the error message."""
+    im = _open_image(path, "colour image", shape, field, where)
+    if im.mode != "RGB":
+        raise _fail(_pointed_by(path, field, where), f"colour image mode is {im.mode!r}; it must be 8-bit RGB "
+                    "(convert it, e.g. PIL Image.convert('RGB'))")
+    color = np.asarray(im, dtype=np.uint8).copy()
+    return check_color(color, shape, _pointed_by(path, field, where))
+
+
+def read_mask(path: Path, shape: tuple[int, int], depth: np.ndarray | None, field: str | None = None,
+              where: str | None = None) -> np.ndarray:
     """(H, W) bool from an 8-bit single-channel PNG, nonzero = object."""
-    from PIL import Image
-
-    with Image.open(path) as im:
-        if im.mode not in ("L", "1", "P"):
-            raise _fail(str(path), f"mask image mode is {im.mode!r}; it must be an 8-bit single-channel PNG "
-                        "(mode 'L'), nonzero = object")
-        mask = np.asarray(im)
-    return check_mask(mask, shape, str(path), depth)
+    im = _open_image(path, "mask", shape, field, where)
+    if im.mode not in ("L", "1", "P"):
+        raise _fail(_pointed_by(path, field, where), f"mask image mode is {im.mode!r}; it must be an 8-bit "
+                    "single-channel PNG (mode 'L'), nonzero = object")
+    mask = np.asarray(im)
+    return check_mask(mask, shape, _pointed_by(path, field, where), depth)
 
 
-def read_depth(path: Path, encoding: str, scale: float, shape: tuple[int, int], where: str) -> np.ndarray:
-    """(H, W) float32 metres, 0 where invalid."""
+def read_depth(path: Path, encoding: str, scale: float, shape: tuple[int, int], where: str,
+               field: str | None = None) -> np.ndarray:
+    """(H, W) float32 metres, 0 where invalid. ``where``: the JSON file naming ``path`` (in field ``field``)."""
+    loc = _pointed_by(path, field, where)
     if encoding == "png_uint16":
         if path.suffix.lower() != ".png":
-            raise _fail(where, f'depth file {path.name} is not a .png but "depth.encoding" is "png_uint16"; '
+            raise _fail(loc, f'depth file {path.name} is not a .png but "depth.encoding" is "png_uint16"; '
                         'use "npy_float32" for .npy files')
         import cv2
 
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if raw is None:
-            raise _fail(str(path), "cannot read depth PNG")
+            raise _fail(loc, f"the depth PNG cannot be decoded ({path.stat().st_size} bytes): the file is truncated, "
+                        "damaged or not a PNG; write it again (16-bit single-channel, see docs/data-format.md)")
         if raw.ndim != 2:
-            raise _fail(str(path), f"depth PNG has {raw.shape[2]} channels; it must be single-channel 16-bit "
+            raise _fail(loc, f"depth PNG has {raw.shape[2]} channels; it must be single-channel 16-bit "
                         "(uint16, metres = value * depth.scale)")
         if raw.dtype != np.uint16:
-            raise _fail(str(path), f"depth PNG is {raw.dtype} ({raw.dtype.itemsize * 8}-bit); it must be 16-bit "
+            raise _fail(loc, f"depth PNG is {raw.dtype} ({raw.dtype.itemsize * 8}-bit); it must be 16-bit "
                         "(uint16, e.g. millimetres with depth.scale = 0.001). 8-bit depth loses precision")
         depth = raw.astype(np.float32) * np.float32(scale)
         hint = f'"depth.scale" = {scale} metres per unit; millimetre PNGs use 0.001.'
     else:
         if path.suffix.lower() != ".npy":
-            raise _fail(where, f'depth file {path.name} is not a .npy but "depth.encoding" is "npy_float32"; '
+            raise _fail(loc, f'depth file {path.name} is not a .npy but "depth.encoding" is "npy_float32"; '
                         'use "png_uint16" for 16-bit PNGs')
         try:
             raw = np.load(path, allow_pickle=False)
         except Exception as exc:
-            raise _fail(str(path), f"cannot read depth .npy: {exc}") from exc
+            raise _fail(loc, f"cannot read the depth .npy (truncated, damaged or not a NumPy file: {exc})") from None
         if raw.ndim != 2:
-            raise _fail(str(path), f"depth array must be (H, W), got shape {raw.shape}")
+            raise _fail(loc, f"depth array must be (H, W), got shape {raw.shape}")
         if not np.issubdtype(raw.dtype, np.floating):
-            raise _fail(str(path), f"npy_float32 depth must be float32 metres, got {raw.dtype} (integer "
+            raise _fail(loc, f"npy_float32 depth must be float32 metres, got {raw.dtype} (integer "
                         'depth belongs in a 16-bit PNG with "encoding": "png_uint16" and a "scale")')
         depth = np.where(np.isfinite(raw), raw, 0).astype(np.float32)
         hint = "npy_float32 depth must be in metres."
     if depth.shape != tuple(shape):
-        raise _fail(str(path), f"depth image is {depth.shape[1]}x{depth.shape[0]} (WxH) but intrinsics say "
+        raise _fail(loc, f"depth image is {depth.shape[1]}x{depth.shape[0]} (WxH) but intrinsics say "
                     f"{shape[1]}x{shape[0]}")
-    check_depth(depth, str(path), hint)
+    check_depth(depth, loc, hint)
     return depth
 
 
@@ -255,27 +367,42 @@ def _read_json(path: Path, expected_format: str) -> dict:
         raise DataFormatError(f"{path}: file not found (a {expected_format} directory holds "
                               f"{path.name}; see docs/data-format.md)")
     try:
-        spec = json.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(f"{path}: not UTF-8 text (byte {exc.start}); it must be a JSON file "
+                              "(see docs/data-format.md)") from None
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot be read ({exc.strerror or exc})") from exc
+    try:
+        spec = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise DataFormatError(f"{path}: not valid JSON: {exc}") from exc
+        raise DataFormatError(f"{path}: not valid JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # e.g. a 5000-digit number, nesting too deep
+        raise DataFormatError(f"{path}: not usable JSON: {str(exc)[:120] or type(exc).__name__}") from None
     if not isinstance(spec, dict):
         raise DataFormatError(f"{path}: top level must be a JSON object")
     fmt = spec.get("format")
     if fmt != expected_format:
-        raise DataFormatError(f'{path}: unknown "format" {fmt!r}; this semcorr reads {expected_format!r} '
+        raise DataFormatError(f'{path}: unknown "format" {_short(fmt)}; this semcorr reads {expected_format!r} '
                               "(see docs/data-format.md)")
-    meta = spec.get("meta", {})
-    if meta is None:
+    meta = spec.get("meta")
+    if meta is None:  # optional: absent or null is an empty object
         spec["meta"] = {}
     elif not isinstance(meta, dict):
         raise DataFormatError(f'{path}: "meta" must be a JSON object, got {type(meta).__name__}')
     return spec
 
 
-def _read_header(root: Path, filename: str, fmt: str) -> tuple[dict, str, Intrinsics, tuple[int, int], str, float]:
-    """The JSON description of a demo/scene folder with its intrinsics, image shape and depth encoding."""
+def _read_header(root: Path, filename: str, fmt: str,
+                 fields: tuple[str, ...]) -> tuple[dict, str, Intrinsics, tuple[int, int], str, float]:
+    """The JSON description of a demo/scene folder (top-level ``fields`` only) with its intrinsics, image
+    shape and depth encoding."""
     where = str(root / filename)
+    if not root.is_dir():
+        raise DataFormatError(f"{root}: " + ("no such folder" if not root.exists() else "not a folder") +
+                              f"; a {fmt} is a folder holding {filename} (see docs/data-format.md)")
     spec = _read_json(root / filename, fmt)
+    check_fields(spec, fields, where)
     intr = parse_intrinsics(spec.get("intrinsics"), where)
     enc, scale = parse_depth_spec(spec.get("depth"), where)
     return spec, where, intr, (intr.height, intr.width), enc, scale
@@ -285,36 +412,49 @@ def _read_header(root: Path, filename: str, fmt: str) -> tuple[dict, str, Intrin
 def load_demonstration(path: str | os.PathLike) -> Demonstration:
     """Read and validate a ``semcorr.demo/1`` directory. ``name`` is the directory name."""
     root = Path(path)
-    spec, where, intr, shape, enc, scale = _read_header(root, "demo.json", DEMO_FORMAT)
+    spec, where, intr, shape, enc, scale = _read_header(root, "demo.json", DEMO_FORMAT, DEMO_FIELDS)
     frames_spec = spec.get("frames")
     if not isinstance(frames_spec, list) or not frames_spec:
         raise _fail(where, '"frames" must be a non-empty list of {"color": ..., "depth": ...}')
-    frames = []
+    # the whole JSON structure and every file's existence first, then the files' contents
     for i, f in enumerate(frames_spec):
+        if isinstance(f, dict):
+            check_fields(f, FRAME_FIELDS, where, f"frames[{i}]")
         if not isinstance(f, dict) or "color" not in f or "depth" not in f:
             raise _fail(where, f'"frames[{i}]" must be an object with "color" and "depth" file paths')
-        color = read_color(_resolve(root, f["color"], where, f"frames[{i}].color"), shape)
-        depth = read_depth(_resolve(root, f["depth"], where, f"frames[{i}].depth"), enc, scale, shape, where)
-        frames.append(RGBDFrame(color, depth))
     masks = spec.get("masks")
+    if isinstance(masks, dict):
+        check_fields(masks, ROLE_FIELDS, where, "masks")
     if not isinstance(masks, dict) or "manipulator" not in masks or "manipulandum" not in masks:
         raise _fail(where, '"masks" must give "manipulator" and "manipulandum" first-frame mask PNGs')
-    mask_a = read_mask(_resolve(root, masks["manipulator"], where, "masks.manipulator"), shape, frames[0].depth)
-    mask_b = read_mask(_resolve(root, masks["manipulandum"], where, "masks.manipulandum"), shape, frames[0].depth)
     poses = spec.get("poses") or {}
     if not isinstance(poses, dict):
         raise _fail(where, '"poses" must be an object {"manipulator": file.npy, "manipulandum": file.npy}')
+    check_fields(poses, ROLE_FIELDS, where, "poses")
+    files = {f"frames[{i}].{k}": _resolve(root, f[k], where, f"frames[{i}].{k}")
+             for i, f in enumerate(frames_spec) for k in FRAME_FIELDS}
+    files.update({f"masks.{k}": _resolve(root, masks[k], where, f"masks.{k}") for k in ROLE_FIELDS})
+    files.update({f"poses.{k}": _resolve(root, poses[k], where, f"poses.{k}") for k in ROLE_FIELDS
+                  if poses.get(k) is not None})
+    frames = []
+    for i in range(len(frames_spec)):
+        color = read_color(files[f"frames[{i}].color"], shape, f"frames[{i}].color", where)
+        depth = read_depth(files[f"frames[{i}].depth"], enc, scale, shape, where, f"frames[{i}].depth")
+        frames.append(RGBDFrame(color, depth))
+    mask_a = read_mask(files["masks.manipulator"], shape, frames[0].depth, "masks.manipulator", where)
+    mask_b = read_mask(files["masks.manipulandum"], shape, frames[0].depth, "masks.manipulandum", where)
+    check_mask_pair(mask_a, mask_b, f"{where}, masks")
     loaded = {}
-    for key in ("manipulator", "manipulandum"):
-        rel = poses.get(key)
-        if rel is None:
+    for key in ROLE_FIELDS:
+        p = files.get(f"poses.{key}")
+        if p is None:
             loaded[key] = None
             continue
-        p = _resolve(root, rel, where, f"poses.{key}")
         try:
             arr = np.load(p, allow_pickle=False)
         except Exception as exc:
-            raise _fail(str(p), f"cannot read poses .npy: {exc}") from exc
+            raise _fail(_pointed_by(p, f"poses.{key}", where), "cannot read the poses .npy (truncated, damaged or "
+                        f"not a NumPy file: {exc})") from None
         loaded[key] = check_poses(arr, len(frames), str(p))
     return Demonstration(
         frames=frames, intrinsics=intr, mask_a=mask_a, mask_b=mask_b,
@@ -334,6 +474,7 @@ def validate_demonstration(demo: Demonstration) -> None:
         check_depth_array(f.depth, shape, f"{where} frames[{i}].depth")
     check_mask(demo.mask_a, shape, f"{where} mask_a", demo.frames[0].depth)
     check_mask(demo.mask_b, shape, f"{where} mask_b", demo.frames[0].depth)
+    check_mask_pair(demo.mask_a, demo.mask_b, where)
     for name in ("poses_a", "poses_b"):
         if getattr(demo, name) is not None:
             check_poses(getattr(demo, name), len(demo.frames), f"{where} {name}")
@@ -341,6 +482,8 @@ def validate_demonstration(demo: Demonstration) -> None:
 
 
 def _json_meta(meta: Any, where: str) -> str:
+    if meta is None:  # optional
+        return "{}"
     if not isinstance(meta, dict):
         raise _fail(where, f"meta must be a dict, got {type(meta).__name__}")
     try:
@@ -446,7 +589,7 @@ def save_demonstration(
                 poses[key] = f"poses_{key}.npy"
         if poses:
             spec["poses"] = poses
-        spec["meta"] = demo.meta
+        spec["meta"] = demo.meta or {}
         (tmp / "demo.json").write_text(json.dumps(spec, indent=1))
 
     return _write_dir_atomically(Path(path), fill, overwrite)
@@ -456,16 +599,21 @@ def save_demonstration(
 def load_scene(path: str | os.PathLike) -> Scene:
     """Read and validate a ``semcorr.scene/1`` directory. Masks are optional (None when absent)."""
     root = Path(path)
-    spec, where, intr, shape, enc, scale = _read_header(root, "scene.json", SCENE_FORMAT)
-    color = read_color(_resolve(root, spec.get("color"), where, "color"), shape)
-    depth = read_depth(_resolve(root, spec.get("depth_file"), where, "depth_file"), enc, scale, shape, where)
+    spec, where, intr, shape, enc, scale = _read_header(root, "scene.json", SCENE_FORMAT, SCENE_FIELDS)
     masks = spec.get("masks") or {}
     if not isinstance(masks, dict):
         raise _fail(where, '"masks" must be an object {"manipulator": png, "manipulandum": png} or null')
+    check_fields(masks, ROLE_FIELDS, where, "masks")
+    color = read_color(_resolve(root, spec.get("color"), where, "color"), shape, "color", where)
+    depth = read_depth(_resolve(root, spec.get("depth_file"), where, "depth_file"), enc, scale, shape, where,
+                       "depth_file")
     out = {}
-    for key in ("manipulator", "manipulandum"):
+    for key in ROLE_FIELDS:
         rel = masks.get(key)
-        out[key] = None if rel is None else read_mask(_resolve(root, rel, where, f"masks.{key}"), shape, depth)
+        out[key] = None if rel is None else read_mask(_resolve(root, rel, where, f"masks.{key}"), shape, depth,
+                                                      f"masks.{key}", where)
+    if out["manipulator"] is not None and out["manipulandum"] is not None:
+        check_mask_pair(out["manipulator"], out["manipulandum"], f"{where}, masks")
     return Scene(RGBDFrame(color, depth), intr, out["manipulator"], out["manipulandum"], name=root.name,
                  meta=spec["meta"])
 
@@ -488,6 +636,8 @@ def save_scene(
     for name in ("mask_a", "mask_b"):
         if getattr(scene, name) is not None:
             check_mask(getattr(scene, name), shape, f"{where} {name}", scene.frame.depth)
+    if scene.mask_a is not None and scene.mask_b is not None:
+        check_mask_pair(scene.mask_a, scene.mask_b, where)
     _json_meta(scene.meta, where)
 
     def fill(tmp: Path) -> None:
@@ -506,7 +656,7 @@ def save_scene(
             "color": "color.png",
             "depth_file": f"depth{suffix}",
             "masks": masks or None,
-            "meta": scene.meta,
+            "meta": scene.meta or {},
         }
         (tmp / "scene.json").write_text(json.dumps(spec, indent=1))
 
