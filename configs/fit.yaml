@@ -1,6 +1,10 @@
 # Train on recorded demonstrations (docs/data-format.md) with the paper's settings:
 #   semcorr fit --config configs/fit.yaml --data.demos '[path/to/demo1, path/to/demo2]'
 #   semcorr fit --config configs/fit.yaml --plugin dino_vits8 ...      # another feature backbone
+# Simulated demonstrations to try it on: semcorr make-demos mug-pour --out demos/  (then '[demos/demo_000]').
+# The run folder (--run_dir, default runs/fit-<time>) gets config.yaml, checkpoints/last.ckpt (every
+# checkpoint.every_n_steps steps, at the end and on Ctrl-C/SIGTERM) and the W&B offline run; the same command
+# into the same --run_dir resumes an interrupted run.
 seed_everything: 0
 model:
   model: semcorr            # or taxpose (the baseline)

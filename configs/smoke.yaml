@@ -1,5 +1,6 @@
 # A one-minute end-to-end training run on synthetic pairs (no demonstrations needed):
 #   semcorr fit --config configs/smoke.yaml
+# Their features are made up, so no backbone is used (--plugin is refused here).
 seed_everything: 0
 model:
   model: semcorr

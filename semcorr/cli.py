@@ -35,11 +35,16 @@ commands:
   fit        train a cross-pose model (LightningCLI; `semcorr fit --help`)
   validate   evaluate a model on the validation transforms (LightningCLI)
   test       evaluate a model on the test transforms (LightningCLI)
-             (these three also take --run_dir DIR: where the run's config, checkpoints and logs go)
+             (these three also take --run_dir DIR: the run folder for its config, checkpoints and logs;
+             rerunning an interrupted `fit` into the same --run_dir resumes it)
   predict    predict interaction poses on novel scenes (`semcorr predict --help`)
   plugins    list and check the installed plugins (`semcorr plugins --help`)
   bench      run a benchmark (`semcorr bench --help`)
+  sweep      run or resume an Optuna study of a sweep file, sweeps/*.yaml (`semcorr sweep --help`)
   demo       the one-shot Mug-Pour demo on the offline default backbone (`semcorr demo --help`)
+  make-demos simulated demonstrations and novel scenes to try fit/predict on (`semcorr make-demos --help`)
+
+--debug (anywhere) shows the traceback of an error; without it an error is one line and a non-zero exit.
 
 `--plugin NAME` (fit/validate/test) selects the feature backbone, e.g. `semcorr fit --plugin dinov2_vits14
 --config configs/fit.yaml`.
@@ -47,7 +52,13 @@ commands:
 
 
 def main(args: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if args is None else args)
+    import os
+
+    from semcorr.errors import DEBUG_ENV, pop_debug_flag, run_command
+
+    debug, argv = pop_debug_flag(list(sys.argv[1:] if args is None else args))
+    if debug:
+        os.environ[DEBUG_ENV] = "1"  # child processes (bench workers) inherit it
     if not argv or argv[0] in ("-h", "--help"):
         print(TOP_HELP, end="")
         return 0 if argv else 2
@@ -58,25 +69,34 @@ def main(args: list[str] | None = None) -> int:
         return 0
     command, rest = argv[0], argv[1:]
     if command in LIGHTNING_SUBCOMMANDS:
-        return run_lightning(command, rest)
-    handler = {"plugins": plugins_main, "bench": bench_main, "demo": demo_main, "predict": predict_main}.get(command)
+        return run_command(f"semcorr {command}", lambda: run_lightning(command, rest))
+    handler = {"plugins": plugins_main, "bench": bench_main, "demo": demo_main, "predict": predict_main,
+               "sweep": lambda rest: importlib.import_module("semcorr.sweep.cli").main(rest),
+               "make-demos": lambda rest: importlib.import_module("semcorr.bench.make_demos").main(rest)}.get(command)
     if handler is None:
         import difflib
 
-        known = [*LIGHTNING_SUBCOMMANDS, "predict", "plugins", "bench", "demo"]
+        known = [*LIGHTNING_SUBCOMMANDS, "predict", "plugins", "bench", "sweep", "demo", "make-demos"]
         close = difflib.get_close_matches(command, known, n=1)
         hint = f" Did you mean `semcorr {close[0]}`?" if close else ""
         print(f"semcorr: unknown command {command!r}.{hint} Commands: {', '.join(known)}.", file=sys.stderr)
         return 2
-    return handler(rest)
+    return run_command(f"semcorr {command}", lambda: handler(rest))
 
 
 # ---------------------------------------------------------------------------- plugins
 def _plugins_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="semcorr plugins", description="Installed semcorr plugins.")
     sub = parser.add_subparsers(dest="action", required=True)
-    ls = sub.add_parser("list", help="table of plugins per kind: name → object → distribution==version")
-    ls.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    ls = sub.add_parser(
+        "list", help="table of plugins per kind: the name(s) you type, the canonical name, distribution, object",
+        description="Table of the installed plugins per kind: the name(s) you type (short aliases first), the "
+        "canonical name, the distribution==version and the object. A name that two distributions register is "
+        "shown for both, marked [conflict]. A table on a terminal, plain columns in a pipe (one line per plugin).",
+    )
+    ls.add_argument("--json", action="store_true",
+                    help="print one JSON object instead of tables: per kind, rows with name (canonical), aliases, "
+                    "object, distribution, version and conflicts (names another distribution registers too)")
     ls.add_argument("--kind", help="only this kind (backbones, roi_estimators, part_matchers, trackers, models)")
     ls.add_argument("pattern", nargs="?", default="*", help="shell pattern on plugin names (default: all)")
     ck = sub.add_parser("check", help="run the contract test suite on plugins")
@@ -87,6 +107,8 @@ def _plugins_parser() -> argparse.ArgumentParser:
 
 def plugins_main(args: list[str]) -> int:
     ns = _plugins_parser().parse_args(args)
+    from fnmatch import fnmatchcase
+
     from semcorr.registry import KINDS, PluginError, get_kind
 
     try:
@@ -100,9 +122,10 @@ def plugins_main(args: list[str]) -> int:
                         "object": s.value,
                         "distribution": s.distribution,
                         "version": s.version,
+                        "conflicts": list(s.conflicts),
                     }
-                    for s in k.specs()
-                    if s.name in k.list(ns.pattern)
+                    for s in k.specs(include_unselectable=True)
+                    if any(fnmatchcase(n, ns.pattern) for n in (s.name, *s.aliases, *s.conflicts))
                 ]
                 for k in kinds
             }
@@ -115,42 +138,83 @@ def plugins_main(args: list[str]) -> int:
             return 0
         return _check_plugins(kinds, ns.names or ["*"])
     except PluginError as exc:
-        print(f"semcorr plugins: {exc}", file=sys.stderr)
-        return 1
+        exc.exit_code = 1  # `semcorr plugins` exits 1 on registry errors, as on failed checks
+        raise
+
+
+def _plugin_cells(rows: list[dict[str, Any]]) -> tuple[list[tuple[str, str, str, str]], list[str]]:
+    """Table cells (name(s) a user types, canonical, distribution, object), sorted, and the conflict notes."""
+    cells = []
+    owners: dict[str, list[str]] = {}
+    for row in rows:
+        dist = f"{row['distribution']}=={row['version']}" if row["version"] else row["distribution"]
+        selectable = row["name"] not in row["conflicts"]
+        typed = [*row["aliases"], *(f"{name}[conflict]" for name in row["conflicts"])] or [row["name"]]
+        cells.append((",".join(typed), row["name"] if selectable else "-", dist, row["object"]))
+        for name in row["conflicts"]:
+            owners.setdefault(name, []).append(f"{dist} ({row['object']})")
+    cells.sort()
+    if not rows:
+        cells.append(("(none installed)", "", "", ""))
+    notes = [
+        f"{name}[conflict]: registered by {' and '.join(by)}; selecting {name!r} fails until one of them is "
+        "uninstalled or renames it"
+        for name, by in owners.items()
+    ]
+    return cells, notes
 
 
 def _print_plugin_tables(listing: dict[str, list[dict[str, Any]]]) -> None:
-    from rich.console import Console
-    from rich.table import Table
+    """One table per kind, one line per plugin: the name(s) a user types first, then the canonical name,
+    the distribution and the object. Nothing is wrapped or cut: rich tables on a terminal wide enough for
+    all of them, otherwise (a pipe, a file, a narrow terminal) plain aligned columns."""
+    columns = ("name", "canonical", "distribution", "object")
+    tables = {kind: _plugin_cells(rows) for kind, rows in listing.items()}
+    if sys.stdout.isatty():
+        from rich import box
+        from rich.console import Console
+        from rich.table import Table
 
-    console = Console()
-    for kind, rows in listing.items():
-        table = Table(title=f"semcorr.{kind}", title_justify="left")
-        for col in ("name", "aliases", "object", "distribution"):
-            table.add_column(col, overflow="fold")
-        for row in rows:
-            dist = f"{row['distribution']}=={row['version']}" if row["version"] else row["distribution"]
-            table.add_row(row["name"], ", ".join(row["aliases"]), row["object"], dist)
-        if not rows:
-            table.add_row("(none installed)", "", "", "")
-        console.print(table)
+        console = Console()
+        rendered = []
+        for kind, (cells, notes) in tables.items():
+            table = Table(title=f"semcorr.{kind}", title_justify="left", box=box.SIMPLE_HEAD)
+            for col in columns:
+                table.add_column(col, no_wrap=True, overflow="ignore")
+            for cell in cells:
+                table.add_row(*cell)
+            rendered.append((table, notes))
+        wide = console.options.update_width(1 << 16)
+        if all(console.measure(table, options=wide).maximum <= console.width for table, _ in rendered):
+            for table, notes in rendered:
+                console.print(table)
+                for note in notes:
+                    console.print(note, soft_wrap=True, highlight=False, markup=False)
+            return
+    for kind, (cells, notes) in tables.items():
+        widths = [max(len(col), *(len(c[i]) for c in cells)) for i, col in enumerate(columns)]
+        print(f"semcorr.{kind}")
+        for line in (columns, *cells):
+            print("  ".join(text.ljust(width) for text, width in zip(line, widths)).rstrip())
+        for note in notes:
+            print(note)
+        print()
 
 
 def _check_plugins(kinds: list[Any], patterns: list[str]) -> int:
-    from semcorr.registry import PluginError
-
     failures = 0
     checked = 0
     for kind in kinds:
-        names = sorted({n for p in patterns for n in kind.list(p)})
+        names = sorted({n for p in patterns for n in (*kind.list(p), *kind.conflicts(p))})
         for name in names:
             checked += 1
             t0 = time.perf_counter()
             try:
                 kind.check(name)
-            except (AssertionError, PluginError, Exception) as exc:  # report every failure, keep going
+            except Exception as exc:  # report every failure (contract, conflict, import, bug), keep going
                 failures += 1
-                print(f"FAIL {kind.kind}/{name}: {type(exc).__name__}: {exc}")
+                message = " ".join(str(exc).split())  # one line per plugin
+                print(f"FAIL {kind.kind}/{name}: {type(exc).__name__}: {message}")
             else:
                 print(f"ok   {kind.kind}/{name} ({time.perf_counter() - t0:.1f} s)")
     if checked == 0:
@@ -188,50 +252,53 @@ def demo_main(args: list[str]) -> int:
 
 # ---------------------------------------------------------------------------- lightning
 def expand_plugin_shorthand(args: list[str]) -> list[str]:
-    """``--plugin NAME`` / ``--plugin=NAME`` → ``--data.backbone=NAME``."""
-    out: list[str] = []
-    it = iter(range(len(args)))
-    for i in it:
-        arg = args[i]
-        if arg == "--plugin":
-            if i + 1 >= len(args):
-                raise SystemExit("semcorr: --plugin needs a backbone name, e.g. --plugin dinov2_vits14")
-            out.append(f"--data.backbone={args[i + 1]}")
-            next(it, None)
-        elif arg.startswith("--plugin="):
-            out.append(f"--data.backbone={arg.split('=', 1)[1]}")
-        else:
-            out.append(arg)
-    return out
+    """``--plugin NAME`` / ``--plugin=NAME`` (anywhere; the last one counts) → ``--data.backbone=NAME`` after
+    every other argument, so it wins over any ``--config`` file."""
+    from semcorr.lightning_args import pop_option
+
+    plugin, rest = pop_option(args, "--plugin", "dinov2_vits14")
+    return rest if plugin is None else [*rest, f"--data.backbone={plugin}"]
 
 
 def default_run_dir(command: str) -> str:
-    return str(Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}")
+    """A new folder ``runs/<command>-<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``, … when that one exists)."""
+    from semcorr.run_folder import unique_run_dir
+
+    return str(unique_run_dir(Path("runs") / f"{command}-{time.strftime('%Y%m%d-%H%M%S')}"))
 
 
 def pop_run_dir(args: list[str], command: str) -> tuple[str, list[str]]:
-    """Take ``--run_dir DIR`` / ``--run_dir=DIR`` out of ``args`` (default: a new timestamped folder)."""
-    rest: list[str] = []
-    run_dir = None
-    i = 0
-    while i < len(args):
-        if args[i] == "--run_dir" and i + 1 < len(args):
-            run_dir, i = args[i + 1], i + 2
-            continue
-        if args[i].startswith("--run_dir="):
-            run_dir = args[i].split("=", 1)[1]
-        else:
-            rest.append(args[i])
-        i += 1
+    """Take ``--run_dir DIR`` / ``--run_dir=DIR`` out of ``args`` wherever it stands (default: a new timestamped
+    folder, :func:`default_run_dir`)."""
+    from semcorr.lightning_args import pop_option
+
+    run_dir, rest = pop_option(args, "--run_dir", "runs/my-run")
     return run_dir or default_run_dir(command), rest
 
 
 def run_lightning(command: str, args: list[str]) -> int:
-    from semcorr.lightning_cli import SemcorrLightningCLI
+    """``semcorr fit|validate|test``: semcorr's own options (``--plugin``, ``--run_dir``) are taken out wherever they
+    stand and win over any ``--config``; Lightning's ``--trainer.max_steps`` means ``--data.steps``."""
+    import os
 
-    run_dir, rest = pop_run_dir(args, command)
-    SemcorrLightningCLI(args=[command, *expand_plugin_shorthand(rest)], run_dir=run_dir)
-    return 0
+    from semcorr.lightning_args import map_lightning_spellings, pop_option
+    from semcorr.paths import cache_root
+
+    plugin, rest = pop_option(args, "--plugin", "dinov2_vits14")
+    given, rest = pop_option(rest, "--run_dir", "runs/my-run")
+    rest = map_lightning_spellings(rest)
+    run_dir = given or default_run_dir(command)
+    # lightning imports torchmetrics, which imports matplotlib: keep its font cache out of ~/.cache and ~/.config
+    mpl_set = "MPLCONFIGDIR" not in os.environ
+    if mpl_set:
+        os.environ["MPLCONFIGDIR"] = str(cache_root() / "matplotlib")
+    try:
+        from semcorr.lightning_cli import run
+
+        return run(command, rest, run_dir=run_dir, plugin=plugin, run_dir_given=given is not None)
+    finally:
+        if mpl_set:
+            os.environ.pop("MPLCONFIGDIR", None)
 
 
 if __name__ == "__main__":  # pragma: no cover

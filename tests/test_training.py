@@ -384,3 +384,66 @@ def test_bf16_mixed_precision_step(tmp_path):
     trainer.fit(module, dm)
     metrics = trainer.callback_metrics
     assert torch.isfinite(metrics["train/loss"]) and torch.isfinite(metrics["val/rot_err_deg_median"])
+
+
+# ---------------------------------------------------------------------------- resuming and the run's checkpoint
+def test_datamodule_settings_are_checked_when_it_is_made():
+    from semcorr.errors import InputError
+
+    with pytest.raises(InputError, match=r"view_augment must be in \[0, 1\].*got 2"):
+        CrossPoseDataModule(synthetic_pairs=1, view_augment=2.0)
+    with pytest.raises(InputError, match=r"steps must be > 0, got 0 \(data\.steps; --data\.steps N\)"):
+        CrossPoseDataModule(synthetic_pairs=1, steps=0)
+
+
+def test_resumable_loader_serves_the_rest_of_an_interrupted_pass():
+    from semcorr.model.data import CrossPoseDataset, ResumableDataLoader
+
+    pair = make_synthetic_pair(seed=0, feature_dim=3, n_points=40)
+    ds = CrossPoseDataset([pair], length=14, num_points=8, rotation="arbitrary", seed=1, up_axis=np.array([0, 0, 1.0]))
+    full = list(ResumableDataLoader(ds, batch_size=4))
+    interrupted = ResumableDataLoader(ds, batch_size=4)
+    for k, _ in enumerate(interrupted, start=1):
+        if k == 2:
+            break
+    state = interrupted.state_dict()
+    assert state == {"batches_served": 2}
+    resumed = ResumableDataLoader(ds, batch_size=4)
+    resumed.load_state_dict(state)
+    assert len(resumed) == len(full) == 4  # the epoch keeps its length
+    rest = list(resumed)
+    assert len(rest) == 2 and resumed.state_dict() == {"batches_served": 4}
+    for got, want in zip(rest, full[2:]):
+        for key in want:
+            torch.testing.assert_close(got[key], want[key])
+    assert len(list(resumed)) == 4  # the next pass starts from the beginning
+
+
+def test_run_checkpoint_keeps_last_ckpt_every_n_steps_and_at_the_end(tmp_path):
+    import lightning as L
+
+    from semcorr.errors import InputError
+    from semcorr.model.callbacks import RunCheckpoint
+    from semcorr.model.module import CrossPoseModule
+
+    last = tmp_path / "checkpoints" / "last.ckpt"
+    seen: list[tuple[int, int | None]] = []
+
+    class Probe(L.Callback):  # what last.ckpt holds when each batch starts
+        def on_train_batch_start(self, trainer, *args):
+            step = torch.load(last, weights_only=True)["global_step"] if last.exists() else None
+            seen.append((trainer.global_step, step))
+
+    with pytest.raises(InputError, match="every_n_steps must be a whole number of steps > 0"):
+        RunCheckpoint(every_n_steps=0)
+    torch.manual_seed(0)
+    dm = CrossPoseDataModule(synthetic_pairs=1, synthetic_feature_dim=4, num_points=16, batch_size=2, steps=7,
+                             val_transforms=1)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 16, "ff_dim": 16}, feature_dim=dm.feature_dim)
+    trainer = _trainer(tmp_path, max_steps=7, enable_checkpointing=True, num_sanity_val_steps=0,
+                       callbacks=[RunCheckpoint(every_n_steps=3), Probe()])
+    trainer.fit(module, dm)
+    assert seen == [(0, None), (1, None), (2, None), (3, 3), (4, 3), (5, 3), (6, 6)]
+    assert torch.load(last, weights_only=True)["global_step"] == 7  # and at the end
+    assert sorted(p.name for p in last.parent.iterdir()) == ["last.ckpt"]  # no temporary file left
+    assert trainer.checkpoint_callback.last_model_path == str(last)

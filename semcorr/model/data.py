@@ -18,8 +18,9 @@ import lightning as L
 import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
+from semcorr.errors import InputError
 from semcorr.geometry import transform_points
 from semcorr.paths import atomic_write_bytes
 
@@ -47,40 +48,40 @@ class TrainingPair:
 
 
 def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingPair:
-    """Check shapes, finiteness and rigidity; return the pair with canonical dtypes or raise ValueError
+    """Check shapes, finiteness and rigidity; return the pair with canonical dtypes or raise InputError (a ValueError)
     naming ``where`` and the field."""
     arrays = {}
     for name in _ARRAYS:
         arr = np.asarray(getattr(pair, name))
         if not np.issubdtype(arr.dtype, np.floating) and not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(f"{where}: field {name!r} must be a numeric array, got dtype {arr.dtype}")
+            raise InputError(f"{where}: field {name!r} must be a numeric array, got dtype {arr.dtype}")
         arrays[name] = arr
     for obj in ("a", "b"):
         pts, feats = arrays[f"points_{obj}"], arrays[f"feats_{obj}"]
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-            raise ValueError(f"{where}: field 'points_{obj}' must be (N, 3) with N > 0, got shape {pts.shape}")
+            raise InputError(f"{where}: field 'points_{obj}' must be (N, 3) with N > 0, got shape {pts.shape}")
         if feats.ndim != 2 or feats.shape[0] != pts.shape[0]:
-            raise ValueError(
+            raise InputError(
                 f"{where}: field 'feats_{obj}' must be (N, C) with one row per point of 'points_{obj}' "
                 f"(N = {pts.shape[0]}), got shape {feats.shape}"
             )
         if not (np.isfinite(pts).all() and np.isfinite(feats).all()):
-            raise ValueError(f"{where}: 'points_{obj}' / 'feats_{obj}' contain NaN or inf; filter invalid points first")
+            raise InputError(f"{where}: 'points_{obj}' / 'feats_{obj}' contain NaN or inf; filter invalid points first")
     if arrays["feats_a"].shape[1] != arrays["feats_b"].shape[1]:
-        raise ValueError(
+        raise InputError(
             f"{where}: 'feats_a' has C = {arrays['feats_a'].shape[1]} but 'feats_b' has C = "
             f"{arrays['feats_b'].shape[1]}; both objects need features from the same backbone"
         )
     T = arrays["T_goal_from_start"].astype(np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"{where}: field 'T_goal_from_start' must be a finite (4, 4) matrix, got shape {T.shape}")
+        raise InputError(f"{where}: field 'T_goal_from_start' must be a finite (4, 4) matrix, got shape {T.shape}")
     R = T[:3, :3]
     if (
         np.abs(R.T @ R - np.eye(3)).max() > 1e-4
         or abs(np.linalg.det(R) - 1) > 1e-4
         or np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-6
     ):
-        raise ValueError(
+        raise InputError(
             f"{where}: field 'T_goal_from_start' is not a rigid transform (rotation block must be orthonormal "
             "with det +1, last row [0, 0, 0, 1]); re-orthonormalise it (e.g. scipy Rotation.from_matrix)"
         )
@@ -88,7 +89,7 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
     if pair.up is not None:
         up = np.asarray(pair.up, dtype=np.float64)
         if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-6:
-            raise ValueError(f"{where}: field 'up' must be a finite non-zero 3-vector (world up in the pair's "
+            raise InputError(f"{where}: field 'up' must be a finite non-zero 3-vector (world up in the pair's "
                              f"frame) or None, got {pair.up!r}")
         up = up / np.linalg.norm(up)
     return TrainingPair(
@@ -115,19 +116,19 @@ def load_pair(path: str | Path) -> TrainingPair:
     """Read a pair written by :func:`save_pair`; ValueError naming the file and field when it is broken."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"training pair file {path} does not exist; check the `pairs` paths")
+        raise InputError(f"training pair file {path} does not exist; check the `pairs` paths")
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:
-        raise ValueError(f"{path}: not a readable .npz training pair ({type(exc).__name__}: {exc})") from exc
+        raise InputError(f"{path}: not a readable .npz training pair ({type(exc).__name__}: {exc})") from exc
     with data:
         missing = [name for name in (*_ARRAYS, "meta") if name not in data.files]
         if missing:
-            raise ValueError(f"{path}: missing field(s) {missing}; write pairs with semcorr.model.data.save_pair")
+            raise InputError(f"{path}: missing field(s) {missing}; write pairs with semcorr.model.data.save_pair")
         try:
             meta = json.loads(str(data["meta"]))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
+            raise InputError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
         pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta,
                             up=data["up"] if "up" in data.files else None)
     return validate_pair(pair, str(path))
@@ -170,6 +171,20 @@ def _about(R: np.ndarray, centre: np.ndarray, shift: np.ndarray) -> np.ndarray:
     T[:3, 3] = centre + shift - R @ centre
     return T
 
+
+def check_augmentation(where: str, *, scale_augment: float, view_augment: float, feature_dropout: float,
+                       feature_noise: float, scene_rotation: str) -> None:
+    """InputError naming ``where`` and the setting for an augmentation setting out of its range."""
+    if not 0.0 <= scale_augment <= 1.0:
+        raise InputError(f"{where}: scale_augment must be in [0, 1] (the largest relative change of "
+                         f"size, e.g. 0.2 for 1/1.2–1.2), got {scale_augment}")
+    for name, value in (("view_augment", view_augment), ("feature_dropout", feature_dropout)):
+        if not 0.0 <= value <= 1.0:
+            raise InputError(f"{where}: {name} must be in [0, 1] (a probability), got {value}")
+    if feature_noise < 0:
+        raise InputError(f"{where}: feature_noise must be >= 0, got {feature_noise}")
+    if scene_rotation not in SCENE_ROTATIONS:
+        raise InputError(f"{where}: scene_rotation must be one of {SCENE_ROTATIONS}, got {scene_rotation!r}")
 
 
 class CrossPoseDataset(Dataset):
@@ -216,25 +231,16 @@ class CrossPoseDataset(Dataset):
         view_min_keep: float = 0.3,
         scale_augment: float = 0.0,
     ) -> None:
-        if not 0.0 <= scale_augment <= 1.0:
-            raise ValueError(f"CrossPoseDataset: scale_augment must be in [0, 1] (the largest relative change of "
-                             f"size, e.g. 0.2 for 1/1.2–1.2), got {scale_augment}")
-        if not 0.0 <= view_augment <= 1.0:
-            raise ValueError(f"CrossPoseDataset: view_augment must be in [0, 1], got {view_augment}")
+        check_augmentation("CrossPoseDataset", scale_augment=scale_augment, view_augment=view_augment,
+                           feature_dropout=feature_dropout, feature_noise=feature_noise, scene_rotation=scene_rotation)
         if not 0.0 < view_min_keep <= 1.0:
-            raise ValueError(f"CrossPoseDataset: view_min_keep must be in (0, 1], got {view_min_keep}")
+            raise InputError(f"CrossPoseDataset: view_min_keep must be in (0, 1], got {view_min_keep}")
         lo, hi = view_elevation_deg
         if not -90.0 <= lo <= hi <= 90.0:
-            raise ValueError(f"CrossPoseDataset: view_elevation_deg must be (low, high) within [-90, 90] degrees, "
+            raise InputError(f"CrossPoseDataset: view_elevation_deg must be (low, high) within [-90, 90] degrees, "
                              f"got {tuple(view_elevation_deg)}")
-        if not 0.0 <= feature_dropout <= 1.0:
-            raise ValueError(f"CrossPoseDataset: feature_dropout must be in [0, 1], got {feature_dropout}")
-        if feature_noise < 0:
-            raise ValueError(f"CrossPoseDataset: feature_noise must be >= 0, got {feature_noise}")
-        if scene_rotation not in SCENE_ROTATIONS:
-            raise ValueError(f"CrossPoseDataset: scene_rotation must be one of {SCENE_ROTATIONS}, got {scene_rotation!r}")
         if not pairs:
-            raise ValueError("CrossPoseDataset: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
+            raise InputError("CrossPoseDataset: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
         self.pairs, self.length, self.num_points = pairs, length, num_points
         self.rotation, self.seed, self.up_axis = rotation, seed, up_axis
         self.translation_std, self.scene_rotation = translation_std, scene_rotation
@@ -310,6 +316,51 @@ class CrossPoseDataset(Dataset):
         }
 
 
+class _OffsetSampler(Sampler[int]):
+    """Indices ``start, start + 1, …, length - 1`` (``start`` is reset to 0 after each pass); its length stays
+    ``length``, so an epoch keeps its number of batches when a pass is resumed."""
+
+    def __init__(self, length: int) -> None:
+        self.length, self.start = int(length), 0
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __iter__(self):
+        start, self.start = self.start, 0
+        return iter(range(start, self.length))
+
+
+class ResumableDataLoader(DataLoader):
+    """A DataLoader over a dataset whose sample ``i`` is a function of ``i`` alone (:class:`CrossPoseDataset`),
+    in order, that resumes mid-epoch: ``state_dict()`` is how many batches this pass has served and, after
+    ``load_state_dict()``, the next pass starts after them. Lightning saves that state in its checkpoints and
+    restores it on resume (its stateful-loader interface), so a resumed run trains on the very batches an
+    uninterrupted one would."""
+
+    def __init__(self, dataset: Dataset, batch_size: int = 1, sampler=None, shuffle: bool | None = None,
+                 **kwargs) -> None:
+        # another sampler (Lightning's distributed one, when it rebuilds the loader for several devices) replaces
+        # ours: the loader then restarts its pass on resume, as a plain DataLoader does
+        self._offset = _OffsetSampler(len(dataset)) if sampler is None else None
+        super().__init__(dataset, batch_size=batch_size, sampler=sampler if sampler is not None else self._offset,
+                         shuffle=None if sampler is not None else False, **kwargs)
+        self._served = 0
+
+    def __iter__(self):
+        self._served = self._offset.start // self.batch_size if self._offset is not None else 0
+        for batch in super().__iter__():
+            self._served += 1
+            yield batch
+
+    def state_dict(self) -> dict[str, int]:
+        return {"batches_served": int(self._served)}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        if self._offset is not None:
+            self._offset.start = int(state.get("batches_served", 0)) * self.batch_size
+
+
 class CrossPoseDataModule(L.LightningDataModule):
     """Training pairs → augmented batches (see :class:`CrossPoseDataset`).
 
@@ -317,9 +368,10 @@ class CrossPoseDataModule(L.LightningDataModule):
     (:func:`semcorr.model.synthetic.make_synthetic_pair`, width ``synthetic_feature_dim``) to add;
     in-memory pairs can be added with :meth:`add_pairs` before ``setup``. An epoch is ``steps`` batches of
     ``batch_size`` freshly augmented samples; validation uses ``val_transforms`` fixed random transforms
-    per pair (seeded, disjoint from the training draws). ``rotation`` / ``scene_rotation``: augmentation of
-    A / of the whole scene (see :class:`CrossPoseDataset`). ``up_axis``: world up in the points' frame for
-    pairs that do not carry their own ``up`` (camera frame: -y for a level camera).
+    per pair (seeded, disjoint from the training draws), and testing as many other ones. ``rotation`` /
+    ``scene_rotation``: augmentation of A / of the whole scene (see :class:`CrossPoseDataset`). ``up_axis``:
+    world up in the points' frame for pairs that do not carry their own ``up`` (camera frame: -y for a level
+    camera). The training loader resumes mid-epoch (:class:`ResumableDataLoader`).
     """
 
     def __init__(
@@ -344,16 +396,18 @@ class CrossPoseDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         if rotation not in ("arbitrary", "upright"):
-            raise ValueError(f"CrossPoseDataModule: rotation must be 'arbitrary' or 'upright', got {rotation!r}")
-        if scene_rotation not in SCENE_ROTATIONS:
-            raise ValueError(f"CrossPoseDataModule: scene_rotation must be one of {SCENE_ROTATIONS}, "
-                             f"got {scene_rotation!r}")
+            raise InputError(f"CrossPoseDataModule: rotation must be 'arbitrary' or 'upright', got {rotation!r}")
+        check_augmentation("CrossPoseDataModule", scale_augment=scale_augment, view_augment=view_augment,
+                           feature_dropout=feature_dropout, feature_noise=feature_noise, scene_rotation=scene_rotation)
         for name, value in (("num_points", num_points), ("batch_size", batch_size), ("steps", steps)):
             if value <= 0:
-                raise ValueError(f"CrossPoseDataModule: {name} must be > 0, got {value}")
+                raise InputError(f"CrossPoseDataModule: {name} must be > 0, got {value} (data.{name}; --data.{name} N)")
+        if val_transforms < 0:
+            raise InputError(f"CrossPoseDataModule: val_transforms must be >= 0, got {val_transforms} "
+                             "(data.val_transforms; --data.val_transforms N)")
         axis = np.asarray(up_axis, dtype=np.float64)
         if axis.shape != (3,) or np.linalg.norm(axis) < 1e-9:
-            raise ValueError(f"CrossPoseDataModule: up_axis must be a non-zero 3-vector, got {up_axis!r}")
+            raise InputError(f"CrossPoseDataModule: up_axis must be a non-zero 3-vector, got {up_axis!r}")
         self.save_hyperparameters()
         self.pair_paths = list(pairs)
         self.synthetic_pairs, self.synthetic_feature_dim = synthetic_pairs, synthetic_feature_dim
@@ -367,6 +421,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         self._pairs: list[TrainingPair] | None = None
         self.train_set: CrossPoseDataset | None = None
         self.val_set: CrossPoseDataset | None = None
+        self.test_set: CrossPoseDataset | None = None
 
     def add_pairs(self, pairs: list[TrainingPair]) -> None:
         """Add in-memory pairs (call before ``setup``)."""
@@ -392,11 +447,11 @@ class CrossPoseDataModule(L.LightningDataModule):
         """Feature width C shared by all pairs (ValueError when pairs disagree or there are none)."""
         pairs = self.all_pairs()
         if not pairs:
-            raise ValueError("CrossPoseDataModule: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
+            raise InputError("CrossPoseDataModule: no training pairs; give `pairs`, `synthetic_pairs` or add_pairs()")
         dims = {p.feature_dim for p in pairs}
         if len(dims) > 1:
             sources = {p.feature_dim: p.meta.get("source", "?") for p in pairs}
-            raise ValueError(
+            raise InputError(
                 f"CrossPoseDataModule: pairs have different feature widths {sorted(dims)} (e.g. {sources}); "
                 "extract all pairs with the same backbone"
             )
@@ -410,16 +465,22 @@ class CrossPoseDataModule(L.LightningDataModule):
         train_only = dict(feature_dropout=self.feature_dropout, feature_noise=self.feature_noise,
                           view_augment=self.view_augment, scale_augment=self.scale_augment)
         self.train_set = CrossPoseDataset(pairs, self.steps * self.batch_size, seed=self.seed, **common, **train_only)
-        # validation draws use a different seed stream than training: held-out transforms
+        # validation and test draws use other seed streams than training (and than each other): held-out transforms
         self.val_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 10_000_019, **common)
+        self.test_set = CrossPoseDataset(pairs, self.val_transforms * len(pairs), seed=self.seed + 20_000_003, **common)
 
     def train_dataloader(self) -> DataLoader:
         if self.train_set is None:
             self.setup("fit")
-        return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers,
-                          persistent_workers=self.num_workers > 0)
+        return ResumableDataLoader(self.train_set, batch_size=self.batch_size, num_workers=self.num_workers,
+                                   persistent_workers=self.num_workers > 0)
 
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
             self.setup("validate")
         return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers)
+
+    def test_dataloader(self) -> DataLoader:
+        if self.test_set is None:
+            self.setup("test")
+        return DataLoader(self.test_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers)

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from semcorr.defaults import check_objects, check_yaw_frame, check_yaws
+from semcorr.errors import InputError
 from semcorr.geometry import (consensus_transform, rotation_error_deg, rotation_to_z, transform_points, yaw_to_x,
                               yaw_transforms)
 from semcorr.model.losses import cross_pose_losses
@@ -30,7 +31,8 @@ class CrossPoseModule(L.LightningModule):
     (``predict_transform(yaws=K)``) would all see the same input and are skipped. ``"none"`` (default)
     keeps the input frame's yaw, as the paper does.
     Validation logs the losses, the rotation error (deg) and the translation error (mm) of A's centroid
-    at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``).
+    at the goal (means per batch, medians per epoch: ``val/rot_err_deg_median``, ``val/trans_err_mm_median``);
+    testing logs the same under ``test/`` (``semcorr test``, on the data module's test transforms).
     Everything hangs off ``save_hyperparameters``, so ``load_from_checkpoint(path)`` rebuilds the model.
     ``backbone``/``backbone_kwargs`` record which feature backbone made the training features (None:
     geometry only), so prediction can compute the novel scene's features the same way; ``objects`` records
@@ -56,7 +58,8 @@ class CrossPoseModule(L.LightningModule):
     ) -> None:
         super().__init__()
         if length_scale <= 0:
-            raise ValueError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale}")
+            raise InputError(f"CrossPoseModule: length_scale must be > 0 metres, got {length_scale} "
+                             "(model.length_scale)")
         check_objects(objects, "CrossPoseModule")
         check_yaw_frame(yaw_frame, "CrossPoseModule")
         self.save_hyperparameters()
@@ -130,13 +133,19 @@ class CrossPoseModule(L.LightningModule):
         self.log_dict({f"train/{k}": v for k, v in losses.items()}, prog_bar=False, batch_size=bs)
         return losses["loss"]
 
-    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+    def _eval_step(self, batch: dict[str, torch.Tensor], prefix: str) -> None:
         losses, T_pred, T_gt = self._step(batch)
         bs = batch["points_a"].shape[0]
         rot, trans_mm = self.pose_errors(T_pred, T_gt, batch["points_a"])
         self._val_errors.append(torch.stack([rot, trans_mm], dim=1).detach())
-        self.log_dict({f"val/{k}": v for k, v in losses.items()}, batch_size=bs)
-        self.log_dict({"val/rot_err_deg": rot.mean(), "val/trans_err_mm": trans_mm.mean()}, batch_size=bs)
+        self.log_dict({f"{prefix}/{k}": v for k, v in losses.items()}, batch_size=bs)
+        self.log_dict({f"{prefix}/rot_err_deg": rot.mean(), f"{prefix}/trans_err_mm": trans_mm.mean()}, batch_size=bs)
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        self._eval_step(batch, "val")
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        self._eval_step(batch, "test")
 
     @staticmethod
     def pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor, points_a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,11 +156,18 @@ class CrossPoseModule(L.LightningModule):
         moved = transform_points(T_pred, centroid) - transform_points(T_gt.to(T_pred.dtype), centroid)
         return rotation_error_deg(T_pred, T_gt.to(T_pred.dtype)), moved.norm(dim=-1).squeeze(1) * 1000.0
 
-    def on_validation_epoch_end(self) -> None:
+    def _eval_epoch_end(self, prefix: str) -> None:
         if self._val_errors:
             errors = torch.cat(self._val_errors).float()
-            self.log_dict({"val/rot_err_deg_median": errors[:, 0].median(), "val/trans_err_mm_median": errors[:, 1].median()})
+            self.log_dict({f"{prefix}/rot_err_deg_median": errors[:, 0].median(),
+                           f"{prefix}/trans_err_mm_median": errors[:, 1].median()})
         self._val_errors.clear()
+
+    def on_validation_epoch_end(self) -> None:
+        self._eval_epoch_end("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._eval_epoch_end("test")
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.model.parameters(), lr=self.hparams.lr)
