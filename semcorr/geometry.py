@@ -71,6 +71,22 @@ def weighted_procrustes(
         return _weighted_procrustes(src.to(dtype), tgt.to(dtype), None if weights is None else weights.to(dtype), eps, gradient_eps)
 
 
+_ROMA_WARM: set[torch.device] = set()
+
+
+def _roma_constants_outside_inference_mode(device: torch.device) -> None:
+    """roma caches a constant per device the first time it is used. Built inside ``torch.inference_mode`` (a
+    validation or prediction pass), it is an inference tensor, and every later training step of the process
+    fails in backward ("Inference tensors cannot be saved for backward"): build it outside, once per device."""
+    if device in _ROMA_WARM:
+        return
+    build = getattr(getattr(roma, "mappings", None), "_cached_horn_map", None)  # absent in other roma versions
+    if build is not None:
+        with torch.inference_mode(False):
+            build(device)
+    _ROMA_WARM.add(device)
+
+
 def _weighted_procrustes(src, tgt, weights, eps, gradient_eps):
     if weights is None:
         weights = torch.ones(src.shape[:-1], dtype=src.dtype, device=src.device)
@@ -82,6 +98,7 @@ def _weighted_procrustes(src, tgt, weights, eps, gradient_eps):
     tgt_c = tgt - tgt_mean.unsqueeze(-2)
     # M = Σ w (tgt_c)(src_c)^T; the rotation closest to M is the optimal R (Umeyama)
     M = (w * tgt_c).transpose(-1, -2) @ src_c
+    _roma_constants_outside_inference_mode(M.device)
     R = roma.special_procrustes(M, gradient_eps=gradient_eps)
     t = tgt_mean - (R @ src_mean.unsqueeze(-1)).squeeze(-1)
     return make_transform(R, t)

@@ -275,3 +275,24 @@ def test_local_normals_pool_keeps_the_neighbourhood_size_of_a_sparse_sample():
     torch.testing.assert_close(geo.local_normals(p[:, :200], 16, pool=256), geo.local_normals(p[:, :200], 16))
     with pytest.raises(ValueError, match="pool must hold"):
         geo.local_normals(p, 16, pool=8)
+
+
+def test_procrustes_in_inference_mode_first_does_not_break_later_training():
+    """A first call under torch.inference_mode (validation, prediction) must leave later backward passes of the
+    same process working (roma caches a constant on first use). A fresh process: the cache is process-wide."""
+    import subprocess
+    import sys
+
+    code = (
+        "import torch\n"
+        "from semcorr.geometry import weighted_procrustes\n"
+        "g = torch.Generator().manual_seed(0)\n"
+        "src = torch.randn(2, 16, 3, generator=g)\n"
+        "with torch.inference_mode():\n"
+        "    weighted_procrustes(src, src + 0.1)\n"
+        "tgt = torch.randn(2, 16, 3, generator=g, requires_grad=True)\n"
+        "weighted_procrustes(src, tgt)[..., :3, 3].sum().backward()\n"
+        "assert torch.isfinite(tgt.grad).all()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
