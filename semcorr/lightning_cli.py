@@ -114,7 +114,7 @@ def check_inputs(command: str, cfg: Any, plugin: str | None) -> None:
                 f"--plugin {plugin}: {_config_files(cfg)} trains on synthetic pairs (data.synthetic_pairs: "
                 f"{synthetic}) "
                 "whose features are made up, so it uses no backbone; drop --plugin, or train on demonstrations "
-                f"with --config configs/fit.yaml --data.demos '[DIR, ...]' (write some with `{MAKE_DEMOS}`)")
+                f"with --config configs/fit-cpu.yaml (or configs/fit.yaml, the paper's model size) --data.demos '[DIR, ...]' (write some with `{MAKE_DEMOS}`)")
     elif demos and not data.get("geometry_only"):
         try:
             KINDS["backbones"].canonical(data.backbone)

@@ -64,6 +64,12 @@ def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
                                    "scale_augment": 0.0, "model_kwargs": {"semcorr": {"emb_dim": 32, "ff_dim": 64},
                                    "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64}}}
     assert (out / "success_vs_shots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from semcorr.wandb_run import read_offline_run
+
+    for method in ("semcorr", "taxpose"):  # every fit is a W&B offline run in its own folder, named and grouped
+        run = read_offline_run(out / "runs" / method / "shots1" / "seed0")
+        assert run["name"].startswith(f"bench-mug-pour-{method}-") and run["group"] == "bench-bench"
+        assert "bench-mug-pour" in run["tags"] and method in run["tags"]
     md = (out / "results.md").read_text()
     assert "| method |" in md and "TAX-Pose" in md and "66 %" in md
     assert "`semcorr` oracle regions; `taxpose` whole objects" in md
@@ -413,9 +419,14 @@ def test_user_objects_are_the_test_pool(tmp_path, capsys):
     from semcorr.bench.mug import Workspace, _parse
 
     spec = _user_objects_file(tmp_path / "mine")
+    data = json.loads(spec.read_text())  # the target-only mug's parts fill its cavity: warned about, once
+    data["objects"][1]["parts"] = str(_hull_parts(data["objects"][1]["path"], tmp_path / "mine"))
+    spec.write_text(json.dumps(data))
     out = tmp_path / "bench"
     assert main(["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--novel-roi", "oracle",
                  "--methods", "semcorr-whole", "--test-objects", str(spec), "--out", str(out)]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning:" in line]
+    assert len(warnings) == 1 and "objects[1] ('my_jug')" in warnings[0] and "cm³ of convex hulls" in warnings[0]
     results = json.loads((out / "results.json").read_text())
     assert results["test_objects"] == str(spec.resolve()) and results["n_test_pairs"] == 2
     assert set(results["by_object"]["oracle"]["manipulator"]) == {"my_cup"}  # pairs 0, 1: (cup, cup), (cup, jug)
@@ -479,3 +490,131 @@ def test_bad_user_objects_files_are_clear_errors(tmp_path, capsys, case, message
     if case not in ("not_a_file_kind",):
         assert str(spec.name) in err  # the file is named
     assert not out.exists()  # refused before anything is written
+
+
+def test_quick_trains_one_shot_count_unless_shots_are_given(tmp_path, capsys):
+    """``--quick``: one model per method (one seed, 1 shot); ``--shots`` still chooses; the help says so."""
+    from semcorr.bench.mug import _parse
+
+    def parse(*flags):
+        return _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])[0]
+
+    assert parse("--quick").shots == [1]
+    assert parse("--quick", "--shots", "2", "1").shots == [1, 2]
+    assert parse().shots == [1, 2, 5]
+    with pytest.raises(SystemExit):
+        parse("--help")
+    text = " ".join(capsys.readouterr().out.split())
+    assert "one shot count (1, unless --shots is given)" in text and "(default 1 2 5; 1 with --quick)" in text
+
+
+def test_bad_flags_are_input_errors_on_one_line(tmp_path, capsys):
+    """The command line's checks raise ``InputError`` (what, where, fix); ``semcorr`` prints one line, exit 2."""
+    from semcorr.bench.mug import _parse
+    from semcorr.errors import InputError
+
+    for flags in (["--jobs", "0"], ["--methods", "nope"], ["--yaws", "0"], ["--d-thres", "-1"],
+                  ["--part-matcher", "registraton"], ["--test-objects", "objects.yaml"]):
+        with pytest.raises(InputError):
+            _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])
+        assert main(["bench", "mug-pour", "--profile", "smoke", "--out", str(tmp_path / "x"), *flags]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and err.startswith("semcorr bench mug-pour: ") and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("task, index, changes, message", [
+    ("mug-pour", 0, {"rim_height": 0.03},
+     "objects[0] ('my_cup').geometry: its cavity (floor_height"),
+    ("mug-rack", 1, {"outer_radius_top": 0.2},
+     "objects[1] ('my_jug').geometry: the oracle cannot hang it on the benchmark's rack (peg 0"),
+])
+def test_user_objects_the_benchmark_cannot_test_are_refused_up_front(tmp_path, capsys, task, index, changes,
+                                                                     message):
+    """Before any simulation, per object: a Mug-Pour manipulator whose cavity cannot hold the evaluator's balls,
+    a mug the rack oracle cannot hang; the message names the object and the fields to change in the file."""
+    spec = _user_objects_file(tmp_path / "mine")
+    data = json.loads(spec.read_text())
+    data["objects"][index]["geometry"].update(changes)
+    spec.write_text(json.dumps(data))
+    out = tmp_path / "bench"
+    assert main(["bench", task, "--profile", "smoke", "--test-objects", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and message in err and str(spec.resolve()) in err
+    if task == "mug-pour":
+        assert "of the 100 balls" in err and "rim_height − floor_height" in err and "PourConfig" not in err
+    assert "remove the object from the file" in err or "remove it from the file" in err
+    assert not out.exists()
+
+
+def test_a_small_cup_that_only_receives_is_accepted(tmp_path):
+    """Only the run's manipulators pour: a cup too small to pour from may still be a target (smoke pairs:
+    (cup, cup), (cup, jug))."""
+    from semcorr.bench.mug import _parse
+
+    spec = _user_objects_file(tmp_path / "mine")
+    data = json.loads(spec.read_text())
+    data["objects"][1]["geometry"]["rim_height"] = 0.03
+    spec.write_text(json.dumps(data))
+    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
+    assert cfg.n_user_objects == 2
+
+
+def _hull_parts(mesh_path, folder):
+    """A one-part "decomposition" of a mug: the convex hull of its mesh, cavity and handle opening filled."""
+    import trimesh
+
+    hull = trimesh.load(str(mesh_path), force="mesh").convex_hull
+    path = folder / "hull_parts.obj"
+    path.write_text("o hull\n" + "".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in hull.vertices)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.faces))
+    return path
+
+
+def test_parts_filling_the_cavity_are_warned_about_once_per_object(tmp_path):
+    """Convex parts holding far more than the mesh's volume (here the hull of the whole mug) are named, one line
+    per object; the generated mugs' exact decomposition is not."""
+    from semcorr.bench.mug import _parse, user_parts_warnings
+    from semcorr.sim.assets import convex_parts_volume, mesh_volume
+
+    spec = _user_objects_file(tmp_path / "mine")
+    data = json.loads(spec.read_text())
+    exact = data["objects"][1]["parts"]
+    data["objects"][1]["parts"] = str(_hull_parts(data["objects"][1]["path"], tmp_path / "mine"))
+    spec.write_text(json.dumps(data))
+    assert 1.0 < convex_parts_volume(exact) / mesh_volume(data["objects"][1]["path"]) < 1.15
+    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
+    lines = user_parts_warnings(cfg)
+    assert len(lines) == 1
+    assert "objects[1] ('my_jug')" in lines[0] and 'its "parts"' in lines[0] and "hull_parts.obj" in lines[0]
+    assert "cm³ of convex hulls for a" in lines[0] and 'give as "parts" a convex decomposition' in lines[0]
+
+
+@pytest.mark.slow
+def test_damaged_checkpoint_and_record_are_computed_again(tmp_path, capsys):
+    """A truncated ``model.ckpt`` that a test-time change would reuse, and a run record that is not valid JSON,
+    are named in a warning and that run is computed again (instead of a crash)."""
+    from semcorr.model.checkpoint import load_module
+
+    out = tmp_path / "bench"
+    args = ["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--novel-roi", "oracle",
+            "--methods", "taxpose", "--yaws", "1", "--out", str(out)]
+    assert main(args) == 0
+    record_path = out / "runs" / "taxpose" / "shots1" / "seed0.json"
+    ckpt = record_path.with_suffix("") / "model.ckpt"
+    ckpt.write_bytes(ckpt.read_bytes()[: ckpt.stat().st_size // 3])
+    capsys.readouterr()
+    assert main([*args[:-4], "--yaws", "2", "--out", str(out)]) == 0  # a test-time change: would reuse it
+    err = capsys.readouterr().err
+    assert f"warning: checkpoint {ckpt}" in err and "training taxpose 1-shot seed 0 again instead" in err
+    assert json.loads((out / "results.json").read_text())["runs"] == {"trained": 1, "checkpoints_reused": 0,
+                                                                    "resumed": 0}
+    load_module(ckpt)  # whole again
+    text = record_path.read_text()
+    record_path.write_text(text[: text.index('"train_pair_names"') + 25])  # cut inside a string
+    assert main([*args[:-4], "--yaws", "2", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {record_path}: not valid JSON (Unterminated string" in err
+    assert "computing that run again" in err
+    assert json.loads((out / "results.json").read_text())["runs"]["trained"] == 1
+    assert json.loads(record_path.read_text())["config"]["yaws"] == 2

@@ -18,10 +18,25 @@ log() { printf '\033[1m[semcorr setup]\033[0m %s\n' "$*" >&2; }
 
 need_root() { if [ "$(id -u)" -eq 0 ]; then "$@"; else sudo "$@"; fi; }
 
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# whether the dynamic linker knows libusb-1.0.so.0; ldconfig's listing is read whole first, since under
+# pipefail `ldconfig -p | grep -q` fails when grep quits at the first match and ldconfig gets SIGPIPE
+have_libusb() {
+  local libs
+  libs=$(ldconfig -p 2>/dev/null) || return 1
+  [[ $libs == *libusb-1.0.so.0* ]]
+}
+
+if ! have_libusb; then
   log "installing libusb-1.0-0 (open3d needs it)"
   need_root apt-get update -qq
   DEBIAN_FRONTEND=noninteractive need_root apt-get install -y -qq libusb-1.0-0 >/dev/null
+fi
+
+# PostgreSQL's server binaries: the sweep tests start a throw-away server on loopback (tests/pg.py)
+if ! compgen -G '/usr/lib/postgresql/*/bin/initdb' >/dev/null; then
+  log "installing postgresql (the tests of semcorr sweep run a throw-away server)"
+  need_root apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive need_root apt-get install -y -qq postgresql >/dev/null
 fi
 
 if [ ! -x "$VENV/bin/python" ]; then

@@ -14,19 +14,26 @@ the whole objects like ``taxpose``; ``semcorr-whole-sem``: the same with the bac
 semantic ablation without the region of interaction and the part matcher).
 
 Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
-seed<s>.json`` and skipped on the next run when its config matches. Demonstrations, scenes and features are
-computed lazily, once per run (feature maps cached under ``OUT/cache/features``). Outputs: ``results.json``,
-``results.md`` (with a failure-analysis table: where the balls or the mug went, the mouth's offset and
-tilt error for Mug-Pour, success by how the test view of the handle compares with the demonstrations' for
-Mug-Rack), ``success_vs_shots.png`` and a few prediction pictures under ``pictures/``.
+seed<s>.json`` and skipped on the next run when its config matches (a record or checkpoint that cannot be read
+is computed again, with a warning naming it). SIGTERM or SIGINT stops the run, its ``--jobs`` workers
+included, keeping the finished records; a worker writes nothing once its parent has stopped or gone.
+Demonstrations, scenes and features are computed lazily, once per run (feature maps cached under
+``OUT/cache/features``). Outputs: ``results.json``, ``results.md`` (with a failure-analysis table: where the
+balls or the mug went, the mouth's offset and tilt error for Mug-Pour, success by how the test view of the
+handle compares with the demonstrations' for Mug-Rack), ``success_vs_shots.png`` and a few prediction
+pictures under ``pictures/``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
+import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -39,6 +46,7 @@ from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT,
                               DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_yaws, reestimate_rounds)
+from semcorr.errors import CheckpointError, InputError, SemcorrError, run_command
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
 
@@ -107,6 +115,9 @@ class Profile:
     scale_augment: float = 0.0
     #: how every model's normalised input frame is yawed (CrossPoseModule.yaw_frame; "none" = the paper's)
     yaw_frame: str = DEFAULT_YAW_FRAME
+    #: the loss weights that differ from CrossPoseModule's defaults (lambda_disp, lambda_corr, lambda_cons; eq 12),
+    #: e.g. from `--config` (a sweep's best.yaml); empty = the defaults
+    loss_weights: dict = field(default_factory=dict)
     #: the CPU profile (see OneShotConfig); taxpose sized to train at a similar speed
     model_kwargs: dict = field(default_factory=lambda: {
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
@@ -170,16 +181,17 @@ class BenchConfig:
 
     def __post_init__(self) -> None:
         if self.pour_approach not in POUR_APPROACHES:
-            raise ValueError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
+            raise InputError(f"BenchConfig: pour_approach must be one of {POUR_APPROACHES}, got {self.pour_approach!r}")
         if self.test_objects not in TEST_OBJECTS:
             if not self.test_objects.lower().endswith(".json"):
-                raise ValueError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)} or the path of a "
+                raise InputError(f"BenchConfig: test_objects must be one of {tuple(TEST_OBJECTS)} or the path of a "
                                  f"user objects .json file, got {self.test_objects!r}")
             from semcorr.sim.assets import read_user_objects, user_objects_digest
 
             self.test_objects = str(Path(self.test_objects).resolve())
             entries = read_user_objects(self.test_objects)  # checked before any simulation
             self.n_user_objects = len(entries)
+            check_user_objects(self, entries)  # what the oracle and the evaluators need of each object
             self.user_objects_sha256 = user_objects_digest(self.test_objects, entries)
 
     @property
@@ -231,6 +243,7 @@ class BenchConfig:
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
             **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
+            **({"loss_weights": p.loss_weights} if p.loss_weights else {}),  # likewise
         }
 
     def training_settings(self) -> dict[str, Any]:
@@ -238,7 +251,8 @@ class BenchConfig:
         (``results.json``'s ``training``): so runs can be told apart by them without their per-seed records."""
         p = self.profile
         return {"batch_size": p.batch_size, "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment,
-                "scale_augment": p.scale_augment, "model_kwargs": p.model_kwargs}
+                "scale_augment": p.scale_augment, "model_kwargs": p.model_kwargs,
+                **({"loss_weights": p.loss_weights} if p.loss_weights else {})}
 
     def rack_key(self) -> dict[str, Any]:
         """What the rack scenes depend on (empty for Mug-Pour)."""
@@ -261,6 +275,79 @@ class BenchConfig:
         if self.quick and n > 5:
             return sorted(int(i) for i in np.random.default_rng(0).choice(n, 5, replace=False))
         return list(range(n))
+
+
+def check_user_objects(cfg: BenchConfig, entries: list[dict]) -> None:
+    """Before any simulation: raise :class:`InputError` naming the object (``objects[i]``, its name) and what to
+    change in the user objects file when the benchmark cannot test an entry of ``entries``
+    (:func:`semcorr.sim.assets.read_user_objects`): for Mug-Pour, a manipulator of the run's test pairs whose
+    cavity holds fewer balls than the pour evaluator fills it with; an object whose oracle pose cannot be made
+    (Mug-Pour: poured from and into; Mug-Rack: hung on every peg of the benchmark's racks)."""
+    from semcorr.sim.assets import ObjectAsset, sample_rack_params
+    from semcorr.sim.oracle import hang_pose, pour_pose
+    from semcorr.sim.pour import PourConfig, ball_grid
+
+    pour = PourConfig()  # what the benchmark's evaluator uses
+    manipulators = {j // len(entries) for j in cfg.test_indices()} if cfg.task == "mug-pour" else set()
+    racks = [sample_rack_params(i, 0, cfg.profile.rack_pegs) for i in range(cfg.profile.n_racks)]
+    for i, entry in enumerate(entries):
+        where = f"user objects file {cfg.test_objects}: objects[{i}] ({entry['name']!r})"
+        g = entry["geometry"]
+        if i in manipulators:
+            held = len(ball_grid(g, None, pour.ball_radius))
+            if held < pour.n_balls:
+                raise InputError(
+                    f"{where}.geometry: its cavity (floor_height {g.floor_height:.3f} m to rim_height "
+                    f"{g.rim_height:.3f} m, inner radius {g.inner_radius_bottom:.3f}–{g.inner_radius_top:.3f} m) holds "
+                    f"{held} of the {pour.n_balls} balls ({1000 * pour.ball_radius:g} mm radius) the pour evaluator "
+                    "fills a manipulator with; give the cavity of the mesh in metres (rim_height − floor_height, "
+                    "inner_radius_bottom, inner_radius_top), or, for a cup that small, remove it from the file "
+                    "(it cannot pour in Mug-Pour)")
+        asset = ObjectAsset(entry["name"], "user", entry["path"], geometry=g)
+        try:
+            if cfg.task == "mug-pour":
+                pour_pose(asset, asset, np.eye(4))
+            else:
+                for rack in racks:
+                    for peg in range(len(rack.pegs)):
+                        hang_pose(asset, rack, np.eye(4), peg=peg)
+        except ValueError as exc:
+            what = "pour from and into it" if cfg.task == "mug-pour" else "hang it on the benchmark's rack"
+            raise InputError(f"{where}.geometry: the oracle cannot {what} ({exc}); check that the geometry is the "
+                             "mesh's, in metres in its frame (outer_radius_top, inner radii, handle_center, "
+                             "handle_opening), or remove the object from the file") from None
+
+
+#: the convex parts of a user object may hold this much more volume than its mesh before a warning (an exact
+#: decomposition's overlaps: at most 1.15× for the generated mugs; PyBullet's V-HACD of a thin-walled mug: ~2×)
+PARTS_VOLUME_MARGIN = 1.3
+
+
+def user_parts_warnings(cfg: BenchConfig) -> list[str]:
+    """One line per object of the user objects file whose convex parts (its ``"parts"``, or the default V-HACD
+    decomposition, computed and cached on the first call) hold more than :data:`PARTS_VOLUME_MARGIN` times its
+    watertight mesh's volume: they fill part of its cavity or handle opening, so balls and pegs collide with
+    them there."""
+    from semcorr.sim.assets import convex_parts_volume, mesh_volume, read_user_objects, user_objects_from_file
+
+    if not cfg.user_objects:
+        return []
+    lines = []
+    entries = read_user_objects(cfg.test_objects)
+    for i, (entry, obj) in enumerate(zip(entries, user_objects_from_file(cfg.test_objects))):
+        if obj.parts_path is None or obj.is_urdf:
+            continue
+        mesh = mesh_volume(obj.mesh_path)
+        parts = convex_parts_volume(obj.parts_path)
+        if mesh is None or parts <= PARTS_VOLUME_MARGIN * mesh:
+            continue
+        source = (f'its "parts" ({obj.parts_path})' if entry["parts"] is not None
+                  else f'its default V-HACD parts (no "parts" given; {obj.parts_path})')
+        lines.append(f"user objects file {cfg.test_objects}: objects[{i}] ({entry['name']!r}): {source} hold "
+                     f"{parts * 1e6:.0f} cm³ of convex hulls for a {mesh * 1e6:.0f} cm³ mesh, so they fill part of "
+                     "its cavity or handle opening (balls, the target and pegs collide there); give as \"parts\" a "
+                     "convex decomposition that leaves them open (one `o` block per convex part)")
+    return lines
 
 
 def _key_hash(key: dict) -> str:
@@ -405,10 +492,12 @@ def _progress():
 
 
 def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir: Path,
-            trained: dict[str, Any] | None = None) -> dict[str, Any]:
+            trained: dict[str, Any] | None = None, module=None, logger=None) -> dict[str, Any]:
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs. ``trained``: the
     record of an earlier run of the same model (same :meth:`BenchConfig.train_key`) whose checkpoint
-    ``run_dir/model.ckpt`` is loaded instead of training again."""
+    ``run_dir/model.ckpt`` is used instead of training again: ``module``, that checkpoint loaded (loaded here
+    when None; :class:`CheckpointError` when it cannot be). ``logger``: the fit's Lightning logger (default: a W&B
+    offline run of its own in ``run_dir``, finished after the fit)."""
     import cv2
 
     from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
@@ -421,9 +510,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         return [ws.pair(i, m.features, m.objects) for i in chosen]
 
     if trained is not None:  # the training pairs are not built again: only their names are recorded
-        from semcorr.model.module import CrossPoseModule
-
-        module = CrossPoseModule.load_from_checkpoint(run_dir / "model.ckpt", map_location="cpu")
+        module = module if module is not None else load_checkpoint(run_dir / "model.ckpt")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
     else:
         pairs = own_pairs()
@@ -432,13 +519,15 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                             model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
                             view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
-                            yaw_frame=p.yaw_frame)
+                            yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),
+                            wandb_command=f"bench {cfg.task}", wandb_group=f"bench-{ws.out.resolve().name}")
         t_train = time.perf_counter()
-        module, _ = fit_pairs(pairs, one, run_dir)
+        module, _ = fit_pairs(pairs, one, run_dir, logger=logger)
         t_train = time.perf_counter() - t_train
-        import wandb
+        if logger is None:
+            import wandb
 
-        wandb.finish()  # the next fit gets its own offline run in its own folder
+            wandb.finish()  # the next fit gets its own offline run in its own folder
     train_fit = trained.get("train_fit") if trained is not None else None
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
         train_fit = training_fit(module, own_pairs())
@@ -535,7 +624,7 @@ def oracle_success(ws: Workspace) -> dict[str, Any]:
     key = {"task": ws.cfg.task, "setting": ws.cfg.setting, "test_pairs": ws.cfg.test_indices(),
            "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.rack_key(), **ws.cfg.pour_key()}
     path = ws.out / "cache" / "oracle.json"
-    if path.exists():
+    with contextlib.suppress(OSError, UnicodeDecodeError, ValueError, TypeError, KeyError):  # no usable cache
         cached = json.loads(path.read_text())
         if cached.get("key") == key:
             return cached["result"]
@@ -820,6 +909,79 @@ def _record_path(out: Path, method: str, shots: int, seed: int) -> Path:
     return out / "runs" / method / f"shots{shots}" / f"seed{seed}.json"
 
 
+def _warn(cfg: BenchConfig, message: str) -> None:
+    print(f"semcorr bench {cfg.task}: warning: {message}", file=sys.stderr, flush=True)
+
+
+def read_record(cfg: BenchConfig, path: Path) -> dict[str, Any] | None:
+    """The run record at ``path``; None when there is none, or (with a warning naming the file) when it cannot
+    be read: that run is then computed again and the file replaced."""
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        problem = f"not valid JSON ({exc})" if isinstance(exc, json.JSONDecodeError) else f"unreadable ({exc})"
+    else:
+        if isinstance(record, dict) and {"config_hash", "success"} <= set(record):
+            return record
+        problem = 'not a run record (no "config_hash" and "success")'
+    _warn(cfg, f"{path}: {problem}; computing that run again (the file will be replaced)")
+    return None
+
+
+def load_checkpoint(path: Path):
+    """The ``CrossPoseModule`` saved at ``path``; :class:`CheckpointError` naming the file when it cannot be
+    used (missing, truncated, not a checkpoint of this model: :func:`semcorr.model.checkpoint.load_module`)."""
+    from semcorr.model.checkpoint import load_module
+
+    return load_module(path, map_location="cpu")
+
+
+#: in a ``--jobs`` worker process: the parent's pid and the parent's stop flag (empty in the parent)
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(parent_pid: int, stop_flag) -> None:
+    """Initialiser of a ``--jobs`` worker: it dies with its parent (``PR_SET_PDEATHSIG`` on Linux, and a thread
+    watching ``os.getppid()`` everywhere), exits at once on SIGTERM (Lightning calls that handler after its
+    own, which only notes the signal), and leaves SIGINT to the parent, which stops the workers."""
+    _WORKER.update(parent=parent_pid, stop=stop_flag)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(128 + signum))
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != parent_pid:  # the parent went before the line above took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="semcorr-bench-parent-watch", daemon=True).start()
+
+
+def _still_wanted() -> bool:
+    """False in a ``--jobs`` worker whose parent has stopped the run or is gone: it must not write a record."""
+    if not _WORKER:
+        return True
+    return os.getppid() == _WORKER["parent"] and not _WORKER["stop"].is_set()
+
+
+def _write_record(path: Path, record: dict[str, Any]) -> None:
+    """Write a run record atomically (a temporary file renamed into place), and only while the run is still
+    wanted: a worker whose parent has stopped or gone exits instead, writing nothing."""
+    pending = atomic_write_text(path.with_name(f".{path.name}.pending"), json.dumps(record, indent=1))
+    if not _still_wanted():
+        pending.unlink(missing_ok=True)
+        os._exit(128 + signal.SIGTERM)
+    os.replace(pending, path)
+
+
 def _reusable(previous: dict[str, Any] | None, train_key: dict[str, Any], run_dir: Path) -> dict[str, Any] | None:
     """``previous``, the finished record of an earlier configuration of this run, when its model was trained as
     ``train_key`` says and its checkpoint is still in ``run_dir`` (the record is written after the checkpoint,
@@ -835,13 +997,23 @@ def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress,
                   previous: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run one (method, shots, seed) and write its record atomically (what resuming reads). ``previous``: the
     record the run left under another configuration, whose checkpoint is reused when only test-time settings
-    differ."""
+    differ (trained again, with a warning, when it cannot be loaded)."""
     path = _record_path(ws.out, method, shots, seed)
     key = ws.cfg.run_key(method)
-    trained = _reusable(previous, ws.cfg.train_key(method), path.with_suffix(""))
-    record = run_one(ws, method, shots, seed, progress, path.with_suffix(""), trained)
+    run_dir = path.with_suffix("")
+    trained = _reusable(previous, ws.cfg.train_key(method), run_dir)
+    module = None
+    if trained is not None:
+        try:
+            module = load_checkpoint(run_dir / "model.ckpt")
+        except CheckpointError as exc:
+            _warn(ws.cfg, f"{exc}; training {method} {shots}-shot seed {seed} again instead")
+            trained = None
+    if trained is None:  # the record of another configuration must not outlive its checkpoint, replaced now
+        path.unlink(missing_ok=True)
+    record = run_one(ws, method, shots, seed, progress, run_dir, trained, module)
     record.update(config_hash=_key_hash(key), config=key, checkpoint_reused=trained is not None)
-    atomic_write_text(path, json.dumps(record, indent=1))
+    _write_record(path, record)
     return record
 
 
@@ -857,8 +1029,6 @@ def _warm(ws: Workspace, pending: list[tuple[int, int, str]]) -> None:
 def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str,
              previous: dict[str, Any] | None) -> dict[str, Any]:
     """Worker process of ``--jobs N``: its share of the CPU threads, its own workspace, no live display."""
-    import os
-
     import torch
     from rich.progress import Progress
 
@@ -867,48 +1037,140 @@ def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str,
         return _run_and_save(Workspace(cfg, out), method, shots, seed, quiet, previous)
 
 
+class BenchStopped(SemcorrError):
+    """The run was stopped by a signal (SIGTERM, SIGINT); exit status 128 + the signal's number."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.exit_code = 128 + int(signum)
+
+
+class _Stop(BaseException):
+    """Raised in the main thread by SIGTERM / SIGINT during :func:`run_bench`. Not a ``KeyboardInterrupt``:
+    Lightning answers that with ``sys.exit(1)``; this it re-raises."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """For the block's duration (main thread only), SIGTERM and SIGINT raise :class:`_Stop`; a second signal
+    while the first is handled is ignored, so stopping the workers is not cut short."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+
+    def handler(signum, frame):
+        if not received:
+            received.append(signum)
+            raise _Stop(signum)
+
+    saved = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, old in saved.items():
+            signal.signal(sig, old)
+
+
+#: seconds the stopped workers get to exit on SIGTERM before they are killed
+STOP_GRACE_S = 3.0
+
+
+def _stop_workers(pool, stop_flag, workers) -> None:
+    """Stop a ``--jobs`` pool at once: raise the stop flag (no worker writes a record after it), cancel what has
+    not started, SIGTERM the workers, wait up to :data:`STOP_GRACE_S`, SIGKILL the rest."""
+    stop_flag.set()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in workers:
+        with contextlib.suppress(OSError, ValueError):
+            proc.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for proc in workers:
+        proc.join(max(0.0, deadline - time.monotonic()))
+    for proc in workers:
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
+
+
+def _run_parallel(cfg: BenchConfig, out: Path, pending, previous, on_done) -> None:
+    """The ``pending`` runs in ``cfg.jobs`` worker processes; ``on_done(job, record)`` as each finishes. On any
+    exception (a run's error, SIGTERM / SIGINT as :class:`_Stop`) the workers are stopped before it propagates."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = multiprocessing.get_context("spawn")
+    stop_flag = ctx.Event()
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(cfg.jobs, mp_context=ctx, initializer=_worker_init,
+                               initargs=(os.getpid(), stop_flag))
+    try:
+        futures = {pool.submit(_run_job, cfg, out, *job, previous.get(job)): job for job in pending}
+        for future in as_completed(futures):
+            on_done(futures[future], future.result())
+    except BaseException:
+        _stop_workers(pool, stop_flag, [p for p in multiprocessing.active_children() if p not in before])
+        raise
+    pool.shutdown(wait=True)
+
+
 def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
-    """Run (or resume) the benchmark into ``out``; returns the ``results.json`` content."""
+    """Run (or resume) the benchmark into ``out``; returns the ``results.json`` content. SIGTERM / SIGINT stop
+    it (and its workers) with :class:`BenchStopped`, the finished runs' records kept."""
+    with _stop_on_signals():
+        return _run_bench(cfg, out)
+
+
+def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     ws = Workspace(cfg, out)
     if max(cfg.shots) > len(ws.train_pool):
-        raise ValueError(f"--shots {max(cfg.shots)} is more than the {len(ws.train_pool)} training pairs of "
+        raise InputError(f"--shots {max(cfg.shots)} is more than the {len(ws.train_pool)} training pairs of "
                          f"profile {cfg.profile_name!r}; use --shots up to {len(ws.train_pool)}")
+    for line in user_parts_warnings(cfg):
+        _warn(cfg, line)
     seeds = [0] if cfg.quick else list(range(cfg.seeds))
     jobs = [(s, k, m) for s in seeds for k in cfg.shots for m in cfg.methods]
     records: dict[tuple[int, int, str], dict[str, Any]] = {}
     previous: dict[tuple[int, int, str], dict[str, Any]] = {}  # records of another configuration
     for seed, shots, method in jobs:
-        path = _record_path(out, method, shots, seed)
-        if path.exists():
-            record = json.loads(path.read_text())
+        record = read_record(cfg, _record_path(out, method, shots, seed))
+        if record is not None:
             same = record.get("config_hash") == _key_hash(cfg.run_key(method))
             (records if same else previous)[(seed, shots, method)] = record
     pending = [j for j in jobs if j not in records]
     done, trained = len(records), 0
-    with _progress() as progress:
-        bar = progress.add_task(f"{cfg.task} ({cfg.setting})", total=len(jobs), completed=done)
-        if cfg.jobs > 1 and len(pending) > 1:
-            _warm(ws, pending)  # assets, demos and cached features once, before the workers share them
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
+    try:
+        with _progress() as progress:
+            bar = progress.add_task(f"{cfg.task} ({cfg.setting})", total=len(jobs), completed=done)
 
-            progress.update(bar, description=f"{cfg.task}: {len(pending)} runs, {cfg.jobs} in parallel")
-            with ProcessPoolExecutor(cfg.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = {pool.submit(_run_job, cfg, out, *job, previous.get(job)): job for job in pending}
-                for future in as_completed(futures):
-                    records[futures[future]] = future.result()
-                    trained += 1
-                    progress.advance(bar)
-        else:
-            for seed, shots, method in pending:
-                progress.update(bar, description=f"{cfg.task}: {method} {shots}-shot seed {seed}")
-                records[(seed, shots, method)] = _run_and_save(ws, method, shots, seed, progress,
-                                                               previous.get((seed, shots, method)))
+            def finished(job, record) -> None:
+                nonlocal trained
+                records[job] = record
                 trained += 1
                 progress.advance(bar)
-        oracle = oracle_success(ws)
+
+            if cfg.jobs > 1 and len(pending) > 1:
+                _warm(ws, pending)  # assets, demos and cached features once, before the workers share them
+                progress.update(bar, description=f"{cfg.task}: {len(pending)} runs, {cfg.jobs} in parallel")
+                _run_parallel(cfg, out, pending, previous, finished)
+            else:
+                for seed, shots, method in pending:
+                    progress.update(bar, description=f"{cfg.task}: {method} {shots}-shot seed {seed}")
+                    finished((seed, shots, method), _run_and_save(ws, method, shots, seed, progress,
+                                                                   previous.get((seed, shots, method))))
+            oracle = oracle_success(ws)
+    except _Stop as stop:
+        name = signal.Signals(stop.signum).name
+        left = len(pending) - trained
+        raise BenchStopped(f"stopped by {name}: {trained} of the {len(pending)} runs to do finished and kept their "
+                           f"records under {out / 'runs'}, {left} stopped without writing one; run the same "
+                           "command again to resume", stop.signum) from None
     reused = sum(bool(records[j].get("checkpoint_reused")) for j in pending)
     results: dict[str, dict[str, list[float]]] = {m: {str(k): [] for k in cfg.shots} for m in cfg.methods}
     for seed, shots, method in jobs:
@@ -936,11 +1198,25 @@ def run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     return summary
 
 
+def _config_file(argv: list[str] | None):
+    """The settings of ``--config FILE`` in ``argv`` (``semcorr.sweep.keys.BenchSettings``; the file and key named
+    when it is wrong), None without it."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=None)
+    path = pre.parse_known_args(argv)[0].config
+    if path is None:
+        return None
+    from semcorr.sweep.keys import bench_settings
+
+    return bench_settings(path)
+
+
 def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser = argparse.ArgumentParser(prog=f"semcorr bench {task}", description=__doc__.split("\n\n")[0])
     parser.add_argument("--setting", choices=("upright", "arbitrary"), default="upright",
                         help="initial pose of the manipulator in the scenes")
-    parser.add_argument("--shots", type=int, nargs="+", default=[1, 2, 5], help="training pairs per model")
+    parser.add_argument("--shots", type=int, nargs="+", default=None,
+                        help="training pairs per model, one model per count (default 1 2 5; 1 with --quick)")
     parser.add_argument("--seeds", type=int, default=5, help="models per shot count (seeds 0..N-1)")
     parser.add_argument("--methods", default="semcorr,taxpose,semcorr-nosem",
                         help=f"comma-separated, from: {', '.join(METHODS)}")
@@ -948,7 +1224,9 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--profile", choices=tuple(PROFILES), default="cpu",
                         help="cpu: the demo's CPU profile; smoke: tiny, for tests")
     parser.add_argument("--paper-size", action="store_true", help="the paper's model size (512 wide, 512 points)")
-    parser.add_argument("--quick", action="store_true", help="one seed and 5 test pairs (same training)")
+    parser.add_argument("--quick", action="store_true",
+                        help="one seed, one shot count (1, unless --shots is given) and 5 test pairs (same training "
+                             "settings): one model per method")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
     parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
@@ -1003,28 +1281,42 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                              "each on the rack for Mug-Rack")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
+    parser.add_argument("--config", default=None, metavar="FILE.yaml",
+                        help="settings in `semcorr fit` config keys, e.g. the best.yaml of `semcorr sweep` "
+                             "(data.roi_kwargs.d_thres, model.lr, model.lambda_disp/corr/cons, data.view_augment, "
+                             "...: docs/sweeps.md); flags given as well override it")
+    config = _config_file(argv)
+    if config is not None and config.d_thres is not None:
+        parser.set_defaults(d_thres=config.d_thres)
     ns = parser.parse_args(argv)
+    if ns.shots is None:
+        ns.shots = [1] if ns.quick else [1, 2, 5]
     if ns.jobs < 1:
-        raise ValueError(f"--jobs must be >= 1, got {ns.jobs}")
+        raise InputError(f"--jobs must be >= 1, got {ns.jobs}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
-        raise ValueError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
+        raise InputError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
                          f"valid: {', '.join(METHODS)}")
     if ns.reestimate is not None and ns.reestimate < 0:
-        raise ValueError(f"--reestimate must be >= 0, got {ns.reestimate}")
-    check_yaws(ns.yaws, "--yaws")
+        raise InputError(f"--reestimate must be >= 0, got {ns.reestimate}")
+    try:
+        check_yaws(ns.yaws, "--yaws")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
     if not (np.isfinite(ns.d_thres) and ns.d_thres > 0):
-        raise ValueError(f"--d-thres must be a positive distance in metres (e.g. 0.06 for 6 cm), got {ns.d_thres}")
+        raise InputError(f"--d-thres must be a positive distance in metres (e.g. 0.06 for 6 cm), got {ns.d_thres}")
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
-        raise ValueError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
+        raise InputError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
     profile = replace(PROFILES[ns.profile])
     profile.model_kwargs = {k: dict(v) for k, v in profile.model_kwargs.items()}
+    if config is not None:  # before the flags, which override it
+        config.apply(profile)
     if ns.paper_size:
         profile.model_kwargs, profile.num_points = {}, 512
     if ns.steps is not None:
         if ns.steps < 1:
-            raise ValueError(f"--steps must be >= 1, got {ns.steps}")
+            raise InputError(f"--steps must be >= 1, got {ns.steps}")
         profile.steps = ns.steps
     if ns.part_matcher is not None and ns.part_matcher != profile.part_matcher:
         from semcorr.registry import PART_MATCHERS, PluginError
@@ -1032,14 +1324,14 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         try:
             profile.part_matcher, profile.part_matcher_kwargs = PART_MATCHERS.canonical(ns.part_matcher), {}
         except PluginError as exc:
-            raise ValueError(f"--part-matcher: {exc}") from None
+            raise InputError(f"--part-matcher: {exc}") from None
     if ns.view_augment is not None:
         if not 0.0 <= ns.view_augment <= 1.0:
-            raise ValueError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
+            raise InputError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
         profile.view_augment = ns.view_augment
     if ns.normals is not None:
         if ns.normals != 0 and ns.normals < 3:
-            raise ValueError(f"--normals must be 0 (off) or >= 3 neighbours, got {ns.normals}")
+            raise InputError(f"--normals must be 0 (off) or >= 3 neighbours, got {ns.normals}")
         ours = profile.model_kwargs.setdefault("semcorr", {})
         ours.pop("normals_k", None)
         if ns.normals:  # absent when off: the model's key, and so every earlier record, stays the same
@@ -1048,16 +1340,16 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         profile.yaw_frame = ns.yaw_frame
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
-            raise ValueError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")
+            raise InputError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")
         profile.scale_augment = ns.scale_augment
     if task == "mug-rack":
         if ns.racks is not None:
             if ns.racks < 1:
-                raise ValueError(f"--racks must be >= 1, got {ns.racks}")
+                raise InputError(f"--racks must be >= 1, got {ns.racks}")
             profile.n_racks = ns.racks
         if ns.rack_pegs is not None:
             if ns.rack_pegs < 0:
-                raise ValueError(f"--rack-pegs must be >= 0 (0 = drawn), got {ns.rack_pegs}")
+                raise InputError(f"--rack-pegs must be >= 0 (0 = drawn), got {ns.rack_pegs}")
             profile.rack_pegs = ns.rack_pegs or None
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
@@ -1067,12 +1359,14 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
 
 
 def main(argv: list[str] | None = None, task: str = "mug-pour") -> int:
-    try:
-        cfg, out = _parse(task, argv)
-        summary = run_bench(cfg, out)
-    except ValueError as exc:
-        print(f"semcorr bench {task}: {exc}", file=sys.stderr)
-        return 2
+    """``semcorr bench mug-pour|mug-rack``: an error is one line (``semcorr.errors.run_command``), exit 2;
+    stopped by SIGTERM / SIGINT, one line and exit 128 + the signal's number."""
+    return run_command(f"semcorr bench {task}", lambda: _main(argv, task))
+
+
+def _main(argv: list[str] | None, task: str) -> int:
+    cfg, out = _parse(task, argv)
+    summary = run_bench(cfg, out)
     for method, res in summary["methods"].items():
         cells = ", ".join(f"{k}-shot {100 * v['mean']:.0f}±{100 * v['stderr']:.0f}%" for k, v in res["shots"].items())
         print(f"{method}: {cells}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -43,8 +44,11 @@ class OneShotConfig:
     part_matcher: str = "affcorrs"
     #: feed the backbone's features to the cross-pose model (the paper's semantic input); False (default) = the
     #: model sees geometry only and the backbone serves the part matcher: measured far better on novel mugs
-    #: (README, "What the demo does")
+    #: (docs/demo.md)
     model_features: bool = False
+    #: the W&B run of the fit: the command it is named after, and its group (None: the run folder's name)
+    wandb_command: str = "demo"
+    wandb_group: str | None = None
     #: which clouds the model is trained and run on: "region" (the regions of interaction, the paper's method)
     #: or "whole" (the whole objects, as TAX-Pose does: no part matcher, no re-estimation)
     objects: str = "region"
@@ -67,6 +71,9 @@ class OneShotConfig:
     scale_augment: float = 0.0
     #: how the model's normalised frame is yawed (CrossPoseModule.yaw_frame): "none" or "layout"
     yaw_frame: str = DEFAULT_YAW_FRAME
+    #: weights of the losses (CrossPoseModule lambda_disp / lambda_corr / lambda_cons, eq 12) that differ from
+    #: the module's defaults; empty = the defaults
+    loss_weights: dict = field(default_factory=dict)
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
@@ -164,8 +171,9 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
                            np.asarray(meta["T_world_from_a_goal"], float))
 
 
-def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
-    """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path)."""
+def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None):
+    """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path).
+    ``logger``: the Lightning logger of the fit (default: a W&B offline run of its own in ``run_dir``)."""
     import lightning as L
     from lightning.pytorch.loggers import WandbLogger
 
@@ -182,15 +190,24 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path):
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
                              backbone=cfg.backbone if cfg.model_features else None, objects=cfg.objects,
-                             yaw_frame=cfg.yaw_frame)
-    logger = WandbLogger(offline=True, save_dir=str(run_dir), project="semcorr", name=run_dir.name)
-    trainer = L.Trainer(
-        max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
-        enable_checkpointing=False, log_every_n_steps=10, accelerator="auto", devices=1,
-    )
-    trainer.fit(module, datamodule=data)
+                             yaw_frame=cfg.yaw_frame, **cfg.loss_weights)
+    from semcorr.wandb_run import PROJECT, wandb_dirs, wandb_logger_kwargs
+
+    with wandb_dirs(run_dir):  # W&B keeps every file of its own run folder's run in it
+        if logger is None:
+            backbone = cfg.backbone if cfg.model_features else None
+            logger = WandbLogger(offline=True, save_dir=str(run_dir), project=PROJECT,
+                                 **wandb_logger_kwargs(cfg.wandb_command, cfg.model, backbone, cfg.objects, run_dir,
+                                                       group=cfg.wandb_group))
+        trainer = L.Trainer(
+            max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
+            enable_checkpointing=False, log_every_n_steps=10, accelerator="auto", devices=1,
+        )
+        trainer.fit(module, datamodule=data)
     ckpt = run_dir / "model.ckpt"
-    trainer.save_checkpoint(ckpt)
+    partial = run_dir / ".model.ckpt.partial"  # renamed into place whole: a reader never sees half a checkpoint
+    trainer.save_checkpoint(partial)
+    os.replace(partial, ckpt)
     return module, ckpt
 
 

@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 import trimesh
 
+from semcorr.errors import InputError
 from semcorr.paths import atomic_write_text, cache_root
 from semcorr.sim.textures import random_texture, save_texture
 
@@ -612,6 +613,39 @@ def user_object(path: str | Path, *, name: str | None = None, geometry: MugGeome
                        geometry, {}, {"source": str(path)})
 
 
+def convex_parts_volume(parts_path: str | Path) -> float:
+    """Sum of the volumes (m³) of the convex hulls of a convex-parts OBJ's ``o`` blocks (each block's vertices
+    are those its faces use). Overlapping parts count twice: an exact decomposition sums to a little more than
+    its mesh (at most 1.15× for the generated mugs), one that fills the cavity or the handle opening to far more."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    vertices, blocks = [], []
+    with open(parts_path) as fh:
+        for line in fh:
+            if line.startswith("o "):
+                blocks.append(set())
+            elif line.startswith("v "):
+                vertices.append([float(x) for x in line.split()[1:4]])
+            elif line.startswith("f "):
+                if not blocks:
+                    blocks.append(set())
+                blocks[-1].update(int(t.split("/")[0]) for t in line.split()[1:])
+    points = np.asarray(vertices, float)
+    total = 0.0
+    for block in blocks:
+        idx = [i - 1 if i > 0 else len(points) + i for i in sorted(block)]  # OBJ indices: 1-based or negative
+        if len(idx) >= 4:
+            with contextlib.suppress(QhullError):  # a flat part has no volume
+                total += float(ConvexHull(points[idx]).volume)
+    return total
+
+
+def mesh_volume(mesh_path: str | Path) -> float | None:
+    """Volume (m³) of the material of a watertight OBJ mesh; None when it is not watertight (no volume)."""
+    mesh = trimesh.load(str(mesh_path), force="mesh", process=True)
+    return float(abs(mesh.volume)) if mesh.is_watertight else None
+
+
 #: keys of one entry of a user objects file (:func:`read_user_objects`)
 USER_OBJECT_KEYS = ("path", "name", "texture", "parts", "geometry")
 #: shapes of the :class:`MugGeometry` fields that are not single numbers
@@ -626,55 +660,55 @@ def read_user_objects(spec_path: str | Path) -> list[dict]:
     the file's stem), ``"texture"`` (an image UV-mapped onto an OBJ) and ``"parts"`` (a convex decomposition
     OBJ, one ``o`` block per part; default: ``p.vhacd``, cached). Relative paths are relative to the file's
     folder. Returns the entries with absolute paths and the geometry as a :class:`MugGeometry`. Raises
-    ``ValueError`` naming the file, the entry and the field."""
+    :class:`semcorr.errors.InputError` (a ``ValueError``) naming the file, the entry and the field."""
     spec_path = Path(spec_path)
     if not spec_path.is_file():
-        raise ValueError(f"user objects file {spec_path} does not exist; give a JSON file with "
+        raise InputError(f"user objects file {spec_path} does not exist; give a JSON file with "
                          '{"objects": [{"path": ..., "geometry": {...}}, ...]}')
     try:
         spec = json.loads(spec_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"user objects file {spec_path}: not valid JSON ({exc})") from None
+        raise InputError(f"user objects file {spec_path}: not valid JSON ({exc})") from None
     if not isinstance(spec, dict) or not isinstance(spec.get("objects"), list) or not spec["objects"]:
-        raise ValueError(f'user objects file {spec_path}: expected {{"objects": [ENTRY, ...]}} with at least one entry')
+        raise InputError(f'user objects file {spec_path}: expected {{"objects": [ENTRY, ...]}} with at least one entry')
     geometry_fields = [f.name for f in dataclasses.fields(MugGeometry)]
     entries, names = [], {}
     for i, entry in enumerate(spec["objects"]):
         where = f"user objects file {spec_path}: objects[{i}]"
         if not isinstance(entry, dict):
-            raise ValueError(f"{where}: expected an object with {', '.join(map(repr, USER_OBJECT_KEYS))}")
+            raise InputError(f"{where}: expected an object with {', '.join(map(repr, USER_OBJECT_KEYS))}")
         unknown = sorted(set(entry) - set(USER_OBJECT_KEYS))
         if unknown:
-            raise ValueError(f"{where}: unknown field(s) {unknown}; the fields are {list(USER_OBJECT_KEYS)}")
+            raise InputError(f"{where}: unknown field(s) {unknown}; the fields are {list(USER_OBJECT_KEYS)}")
         out: dict = {}
         for key in ("path", "texture", "parts"):
             if entry.get(key) is None:
                 if key == "path":
-                    raise ValueError(f"{where}: 'path' is missing (the mesh: an .obj or .urdf file)")
+                    raise InputError(f"{where}: 'path' is missing (the mesh: an .obj or .urdf file)")
                 out[key] = None
                 continue
             if not isinstance(entry[key], str):
-                raise ValueError(f"{where}.{key}: expected a file path, got {entry[key]!r}")
+                raise InputError(f"{where}.{key}: expected a file path, got {entry[key]!r}")
             path = (spec_path.parent / entry[key]).resolve()
             if not path.is_file():
-                raise ValueError(f"{where}.{key}: {path} does not exist")
+                raise InputError(f"{where}.{key}: {path} does not exist")
             out[key] = path
         if out["path"].suffix.lower() not in (".obj", ".urdf"):
-            raise ValueError(f"{where}.path: {out['path']} must be an .obj or .urdf file (z up, metres)")
+            raise InputError(f"{where}.path: {out['path']} must be an .obj or .urdf file (z up, metres)")
         name = entry.get("name", out["path"].stem)
         if not isinstance(name, str) or not name:
-            raise ValueError(f"{where}.name: expected a non-empty string, got {name!r}")
+            raise InputError(f"{where}.name: expected a non-empty string, got {name!r}")
         if name in names:
-            raise ValueError(f"{where}.name: {name!r} is also the name of objects[{names[name]}]; names must differ")
+            raise InputError(f"{where}.name: {name!r} is also the name of objects[{names[name]}]; names must differ")
         names[name] = i
         geometry = entry.get("geometry")
         if not isinstance(geometry, dict):
-            raise ValueError(f"{where}.geometry: missing; the oracle pose and the evaluators need the mug's "
+            raise InputError(f"{where}.geometry: missing; the oracle pose and the evaluators need the mug's "
                              f"geometry in its own frame (metres): {geometry_fields}")
         missing = [f for f in geometry_fields if geometry.get(f) is None]
         extra = sorted(set(geometry) - set(geometry_fields))
         if missing or extra:
-            raise ValueError(f"{where}.geometry: " + "; ".join(
+            raise InputError(f"{where}.geometry: " + "; ".join(
                 ([f"missing {missing}"] if missing else []) + ([f"unknown {extra}"] if extra else []))
                 + f" (the fields are {geometry_fields})")
         try:
@@ -683,12 +717,12 @@ def read_user_objects(spec_path: str | Path) -> list[dict]:
             values = {}
         if not values or any(v.shape != _GEOMETRY_SHAPES.get(f, ()) or not np.isfinite(v).all()
                              for f, v in values.items()):
-            raise ValueError(f"{where}.geometry: every field must be a finite number, handle_center, handle_axis "
+            raise InputError(f"{where}.geometry: every field must be a finite number, handle_center, handle_axis "
                              "and center_of_mass 3 numbers, handle_opening 2 (metres)")
         geom = MugGeometry.from_json(geometry)
         if not (0 <= geom.floor_height < geom.rim_height and 0 < geom.inner_radius_bottom
                 and 0 < geom.inner_radius_top < geom.outer_radius_top and geom.mass > 0):
-            raise ValueError(f"{where}.geometry: expected 0 <= floor_height < rim_height, 0 < inner radii, "
+            raise InputError(f"{where}.geometry: expected 0 <= floor_height < rim_height, 0 < inner radii, "
                              "inner_radius_top < outer_radius_top and mass > 0 (metres, kg)")
         entries.append({**out, "name": name, "geometry": geom})
     return entries

@@ -1,0 +1,201 @@
+"""``semcorr make-demos mug-pour|mug-rack``: simulated demonstrations and novel scenes of a benchmark task, in
+the format of ``docs/data-format.md`` (the one a user writes from an RGB-D camera), a few seconds each.
+
+The objects and seeds are the benchmark's (``semcorr bench TASK``, with its default pools: 5 mugs per family;
+Mug-Rack: one rack with one peg at a fixed place): demonstration ``i`` is the benchmark's training pair ``i``
+(training-family mugs, seed ``S + i``), recorded as a video of ``DemoConfig.n_frames`` frames from the first
+pose to the oracle's interaction pose; scene ``j`` is its test pair ``j`` (seed ``S + 1000 + j``): with
+``--family test`` (default) novel test-family mugs, with ``--family train`` the training family's pairs in new
+poses and views. With ``--seed 0`` the first and last frames of ``demo_000`` are those the benchmark trains on.
+
+Output (``--out DIR``), written into a temporary folder beside ``DIR`` and renamed into place whole::
+
+    DIR/demo_000/ … demo_<N-1>/     demonstrations (semcorr.demo/1: demo.json, frames/, masks/, poses_*.npy)
+    DIR/scene_000/ … scene_<M-1>/   novel scenes (semcorr.scene/1: scene.json, color.png, depth.png, masks)
+    DIR/make_demos.json             the settings, and per folder its objects and seed
+
+Each folder's ``meta`` keeps what the simulator knows (the assets, the camera and object poses; a scene's
+``T_world_from_a_goal`` is the oracle's interaction pose). An existing non-empty ``DIR`` is refused unless
+``--overwrite``, which replaces only a folder this command wrote (one with ``make_demos.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from semcorr.errors import InputError
+from semcorr.paths import atomic_write_text
+
+TASKS = ("mug-pour", "mug-rack")
+FAMILIES = ("train", "test")
+SETTINGS = ("upright", "arbitrary")
+#: mugs per family in the pools, as in the benchmark (``semcorr.bench.mug.Profile.n_mugs``)
+N_MUGS = 5
+#: the file that marks a folder written by this command (what ``--overwrite`` may replace)
+MANIFEST = "make_demos.json"
+
+
+def _pool(task: str, family: str) -> list[tuple[Any, Any]]:
+    """The benchmark's (manipulator, manipulandum) pairs of ``family``: every ordered pair of its mugs for
+    Mug-Pour, each mug with rack 0 (one peg) for Mug-Rack."""
+    from semcorr.sim import generate_mugs, generate_rack
+
+    mugs = generate_mugs(family, N_MUGS, seed=0)
+    if task == "mug-pour":
+        return [(a, b) for a in mugs for b in mugs]
+    rack = generate_rack(0, seed=0, n_pegs=1)
+    return [(m, rack) for m in mugs]
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder; give a new or empty folder")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise InputError(f"--out {out}: the folder exists and is not empty; give a new or empty folder, or add "
+                         "--overwrite to replace what `semcorr make-demos` wrote there")
+    if not (out / MANIFEST).is_file():
+        raise InputError(f"--out {out}: --overwrite replaces only a folder written by `semcorr make-demos` (with "
+                         f"{MANIFEST} in it), and this one has none; give a new or empty folder")
+
+
+def _replace_folder(built: Path, out: Path) -> None:
+    """Move the finished ``built`` folder to ``out``, replacing what is there (an empty folder, or an earlier
+    output) only once the new one is whole."""
+    if not out.exists():
+        built.rename(out)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+    old.rmdir()
+    out.rename(old)
+    try:
+        built.rename(out)
+    except BaseException:
+        old.rename(out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed: int = 0, family: str = "test",
+               setting: str = "upright", overwrite: bool = False) -> dict[str, Any]:
+    """Write ``demos`` demonstrations and ``scenes`` novel scenes of ``task`` under ``out`` (see the module
+    docstring); returns the manifest (also written to ``out/make_demos.json``). Raises :class:`InputError` for a
+    bad setting or an ``out`` it must not replace."""
+    from semcorr.sim import DemoConfig, make_pour_demo, make_pour_scene, make_rack_demo, make_rack_scene
+    from semcorr.sim.demos import write_records
+
+    if task not in TASKS:
+        raise InputError(f"task {task!r}: expected one of {', '.join(TASKS)}")
+    if family not in FAMILIES:
+        raise InputError(f"--family {family!r}: expected one of {', '.join(FAMILIES)}")
+    if setting not in SETTINGS:
+        raise InputError(f"--setting {setting!r}: expected one of {', '.join(SETTINGS)}")
+    if demos < 1 or scenes < 0:
+        raise InputError(f"--demos must be >= 1 and --scenes >= 0, got --demos {demos} --scenes {scenes}")
+    out = Path(out)
+    _check_out(out, overwrite)
+    t0 = time.perf_counter()
+    pour = task == "mug-pour"
+    config = DemoConfig(setting=setting, rack_placement="fixed")  # the benchmark's scenes, every frame rendered
+    make_demo, make_scene = (make_pour_demo, make_pour_scene) if pour else (make_rack_demo, make_rack_scene)
+    train_pool = _pool(task, "train")
+    test_pool = train_pool if family == "train" else _pool(task, "test")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    built = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    manifest: dict[str, Any] = {"format": "semcorr.make_demos/1", "task": task, "setting": setting, "seed": seed,
+                                "scene_family": family, "demos": [], "scenes": []}
+    try:
+        for kind, count, pool, offset, make in (("demo", demos, train_pool, 0, make_demo),
+                                                ("scene", scenes, test_pool, 1000, make_scene)):
+            for i in range(count):
+                a, b = pool[i % len(pool)]
+                record = make(a, b, seed=seed + offset + i, config=config)
+                name = f"{kind}_{i:03d}"
+                write_records([replace(record, name=name)], built)
+                entry = {"folder": name, "manipulator": a.name, "manipulandum": b.name, "seed": seed + offset + i,
+                         "simulated": record.name}
+                if kind == "demo":
+                    entry["frames"] = len(record.frames)
+                manifest[f"{kind}s"].append(entry)
+        manifest["seconds"] = round(time.perf_counter() - t0, 1)
+        atomic_write_text(built / MANIFEST, json.dumps(manifest, indent=1))
+        _replace_folder(built, out)
+    except BaseException:
+        shutil.rmtree(built, ignore_errors=True)
+        raise
+    return manifest
+
+
+def next_commands(out: Path, manifest: dict[str, Any]) -> list[str]:
+    """The commands to try next on what :func:`make_demos` wrote: train on the first demonstration, predict
+    on the scenes."""
+    demo = out / manifest["demos"][0]["folder"]
+    run = Path("runs") / f"fit-{out.resolve().name}"
+    lines = [f"semcorr fit --config configs/fit-cpu.yaml --data.demos {shlex.quote(f'[{demo}]')} "
+             f"--run_dir {shlex.quote(str(run))}"]
+    if manifest["scenes"]:
+        scenes = " ".join(shlex.quote(str(out / s["folder"])) for s in manifest["scenes"])
+        lines.append(f"semcorr predict --ckpt {shlex.quote(str(run / 'checkpoints' / 'last.ckpt'))} "
+                     f"--demo {shlex.quote(str(demo))} --scene {scenes} --out {shlex.quote(str(out / 'predictions'))}")
+    return lines
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="semcorr make-demos",
+        description="Simulated demonstrations and novel scenes of a benchmark task (the benchmark's objects and "
+                    "seeds), in the format of docs/data-format.md, the one you write from an RGB-D camera; a few "
+                    "seconds each.",
+        epilog=f"Writes DIR/demo_000 …, DIR/scene_000 … and DIR/{MANIFEST}; then try the two commands it prints "
+               "(semcorr fit on a demonstration, semcorr predict on the scenes).")
+    parser.add_argument("task", choices=TASKS, help="the benchmark task whose demonstrations and scenes to simulate")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty; see --overwrite)")
+    parser.add_argument("--demos", type=int, default=1, metavar="N",
+                        help="demonstrations: the benchmark's training pairs 0..N-1 (default 1)")
+    parser.add_argument("--scenes", type=int, default=3, metavar="M",
+                        help="novel scenes: the benchmark's test pairs 0..M-1 (default 3; 0 = none)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S",
+                        help="demonstration i has seed S+i, scene j seed S+1000+j (default 0: the benchmark's)")
+    parser.add_argument("--family", choices=FAMILIES, default="test",
+                        help="the scenes' mugs: test (default; novel mugs, as the benchmark tests) or train (the "
+                             "demonstrations' family, in new poses and views)")
+    parser.add_argument("--setting", choices=SETTINGS, default="upright",
+                        help="initial pose of the manipulator: upright (random yaw; default) or arbitrary (any "
+                             "rotation), as `semcorr bench mug-rack --setting`")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace DIR when it holds an earlier output of this command")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``semcorr make-demos``; raises :class:`InputError` for bad settings (one line from ``semcorr.cli.main``)."""
+    ns = _parser().parse_args(argv)
+    out = Path(ns.out)
+    manifest = make_demos(ns.task, out, demos=ns.demos, scenes=ns.scenes, seed=ns.seed, family=ns.family,
+                          setting=ns.setting, overwrite=ns.overwrite)
+    n_d, n_s = len(manifest["demos"]), len(manifest["scenes"])
+    print(f"wrote {n_d} demonstration{'s' * (n_d != 1)} and {n_s} novel scene{'s' * (n_s != 1)} of {ns.task} "
+          f"({ns.setting}) to {out} in {manifest['seconds']:.0f} s (docs/data-format.md):")
+    verb = "pours into" if ns.task == "mug-pour" else "hangs on"
+    width = max(len(str(out / e["folder"])) for kind in ("demos", "scenes") for e in manifest[kind])
+    for e in manifest["demos"]:
+        print(f"  {str(out / e['folder']):<{width}}  demonstration, {e['frames']} frames: {e['manipulator']} {verb} "
+              f"{e['manipulandum']} (seed {e['seed']})")
+    for e in manifest["scenes"]:
+        print(f"  {str(out / e['folder']):<{width}}  novel scene: manipulator {e['manipulator']}, manipulandum "
+              f"{e['manipulandum']} (seed {e['seed']})")
+    print("next:")
+    for line in next_commands(out, manifest):
+        print(f"  {line}")
+    sys.stdout.flush()
+    return 0
