@@ -1,5 +1,9 @@
 """Project-wide defaults, by registry name (never by import of a concrete plugin)."""
 
+import math
+
+from semcorr.errors import InputError
+
 #: the offline pretrained backbone every command and config uses unless told otherwise
 DEFAULT_BACKBONE = "dinov2_vits14"
 DEFAULT_MODEL = "semcorr"
@@ -71,7 +75,18 @@ def reestimate_rounds(model_features: bool, requested: int | None = None, object
 
 
 def check_yaws(yaws: int, what: str) -> int:
-    """``yaws`` when it is an integer ≥ 1, else ``ValueError`` naming ``what`` (the flag or field)."""
+    """``yaws`` when it is an integer ≥ 1, else :class:`InputError` (a ``ValueError``) naming ``what`` (the flag
+    or field)."""
     if isinstance(yaws, bool) or int(yaws) != yaws or yaws < 1:
-        raise ValueError(f"{what} must be an integer >= 1 (1 = no test-time yaw augmentation), got {yaws!r}")
+        raise InputError(f"{what} must be an integer >= 1 (1 = no test-time yaw augmentation), got {yaws!r}")
     return int(yaws)
+
+
+def check_prediction_flags(reestimate: int | None, yaws: int, d_thres: float) -> None:
+    """The command-line flags every predicting command shares (``--reestimate``, ``--yaws``, ``--d-thres``):
+    :class:`InputError` naming the flag when one is out of range."""
+    if reestimate is not None and reestimate < 0:
+        raise InputError(f"--reestimate must be >= 0, got {reestimate}")
+    check_yaws(yaws, "--yaws")
+    if not (math.isfinite(d_thres) and d_thres > 0):
+        raise InputError(f"--d-thres must be a positive distance in metres (e.g. 0.06 for 6 cm), got {d_thres}")

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_yaws,
+                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_prediction_flags,
                               first_regions, reestimate_rounds)
 from semcorr.errors import CheckpointError, InputError, SemcorrError
 from semcorr.paths import atomic_write_bytes, atomic_write_text
@@ -181,14 +180,7 @@ def _run(ns: argparse.Namespace) -> int:
     from semcorr.model.checkpoint import check_file
 
     ckpt = check_file(ns.ckpt)
-    if ns.reestimate is not None and ns.reestimate < 0:
-        raise InputError(f"--reestimate must be >= 0, got {ns.reestimate}")
-    try:
-        check_yaws(ns.yaws, "--yaws")
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    if not math.isfinite(ns.d_thres) or ns.d_thres <= 0:
-        raise InputError(f"--d-thres must be a positive distance in metres, got {ns.d_thres}")
+    check_prediction_flags(ns.reestimate, ns.yaws, ns.d_thres)
     out_dirs = _output_dirs(ns)
     scenes = _load_scenes(ns)  # the cheap checks first: a mistyped path fails in a moment
     _check_plugin("roi_estimators", ns.roi_estimator, "--roi-estimator")

@@ -45,7 +45,7 @@ from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_
                                    pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT,
-                              DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_yaws, reestimate_rounds)
+                              DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_prediction_flags, reestimate_rounds)
 from semcorr.errors import CheckpointError, InputError, SemcorrError, run_command
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 from semcorr.sim import DEFAULT_POUR_APPROACH, POUR_APPROACHES, RACK_PLACEMENTS
@@ -1298,14 +1298,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     if unknown or not methods:
         raise InputError(f"--methods: unknown method(s) {', '.join(map(repr, unknown)) or '(none given)'}; "
                          f"valid: {', '.join(METHODS)}")
-    if ns.reestimate is not None and ns.reestimate < 0:
-        raise InputError(f"--reestimate must be >= 0, got {ns.reestimate}")
-    try:
-        check_yaws(ns.yaws, "--yaws")
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
-    if not (np.isfinite(ns.d_thres) and ns.d_thres > 0):
-        raise InputError(f"--d-thres must be a positive distance in metres (e.g. 0.06 for 6 cm), got {ns.d_thres}")
+    check_prediction_flags(ns.reestimate, ns.yaws, ns.d_thres)
     if any(k < 1 for k in ns.shots) or ns.seeds < 1:
         raise InputError(f"--shots and --seeds must be >= 1, got --shots {ns.shots} --seeds {ns.seeds}")
     profile = replace(PROFILES[ns.profile])
