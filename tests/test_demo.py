@@ -11,7 +11,9 @@ from semcorr.cli import main
 def test_demo_writes_result_picture_and_checkpoint(tmp_path, capsys):
     run = tmp_path / "demo"
     assert main(["demo", "--steps", "2", "--run_dir", str(run)]) == 0
-    assert "one-shot Mug-Pour on novel mugs:" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "one-shot Mug-Pour on novel mugs:" in out
+    assert "step 2/2 (100%)" in out  # stdout is not a terminal: progress lines instead of the bar
     result = json.loads((run / "result.json").read_text())
     assert 0.0 <= result["success"] <= 1.0 and result["oracle_success"] >= 0.9
     assert result["config"]["backbone"] == "dinov2_vits14" and result["config"]["steps"] == 2

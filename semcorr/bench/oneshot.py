@@ -171,9 +171,11 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
                            np.asarray(meta["T_world_from_a_goal"], float))
 
 
-def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None):
+def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_lines: bool = False):
     """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path).
-    ``logger``: the Lightning logger of the fit (default: a W&B offline run of its own in ``run_dir``)."""
+    ``logger``: the Lightning logger of the fit (default: a W&B offline run of its own in ``run_dir``).
+    ``progress_lines``: when stdout is not a terminal (a log file, CI), a line every 5 % of the steps instead of
+    the progress bar (:class:`semcorr.model.callbacks.ProgressLines`)."""
     import lightning as L
     from lightning.pytorch.loggers import WandbLogger
 
@@ -199,9 +201,13 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None):
             logger = WandbLogger(offline=True, save_dir=str(run_dir), project=PROJECT,
                                  **wandb_logger_kwargs(cfg.wandb_command, cfg.model, backbone, cfg.objects, run_dir,
                                                        group=cfg.wandb_group))
+        lines = progress_lines and not sys.stdout.isatty()
+        if lines:
+            from semcorr.model.callbacks import ProgressLines
         trainer = L.Trainer(
             max_steps=cfg.steps, max_epochs=1, default_root_dir=str(run_dir), logger=logger,
             enable_checkpointing=False, log_every_n_steps=10, accelerator="auto", devices=1,
+            **({"enable_progress_bar": False, "callbacks": [ProgressLines()]} if lines else {}),
         )
         trainer.fit(module, datamodule=data)
     ckpt = run_dir / "model.ckpt"
@@ -251,7 +257,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     lap(f"{what} ({len(pair.points_a)} + {len(pair.points_b)} points)", t0)
 
     t0 = time.perf_counter()
-    module, ckpt = fit_pairs([pair], cfg, run_dir)
+    module, ckpt = fit_pairs([pair], cfg, run_dir, progress_lines=True)
     lap(f"fit {cfg.model} ({cfg.steps} steps)", t0)
 
     t0 = time.perf_counter()
