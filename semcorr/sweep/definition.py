@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from semcorr.errors import InputError, where
-from semcorr.sweep.keys import KEYS, as_number, check_key, check_value, flatten
+from semcorr.sweep.keys import KEYS, as_number, check_key, check_value, flatten, read_yaml
 from semcorr.sweep.samplers import PRUNER_NAMES, SAMPLER_NAMES, check_components
 
 #: the objective kinds: task success of the bench on validation pairs, a validation metric of `semcorr fit`, or
@@ -151,15 +151,8 @@ class SweepDefinition:
 
 def load_sweep(path: str | Path) -> SweepDefinition:
     """Read and check the sweep file ``path``; :class:`InputError` naming the file and the key."""
-    import yaml
-
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such sweep file; give one of sweeps/*.yaml (see docs/sweeps.md)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    data = read_yaml(path, "no such sweep file; give one of sweeps/*.yaml (see docs/sweeps.md)")
     if not isinstance(data, dict):
         raise InputError(f"{path}: a sweep file is a mapping with `objective`, `space` and `trials` (see "
                          "docs/sweeps.md)")

@@ -164,20 +164,25 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def read_yaml(path: Path, missing: str) -> Any:
+    """The parsed YAML file ``path``; :class:`InputError` naming it when it does not exist (``missing``: what to
+    say then) or is not valid YAML."""
+    import yaml
+
+    if not path.is_file():
+        raise InputError(f"{path}: {missing}")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+
+
 def read_config(path: str | Path) -> dict[str, Any]:
     """The settings of a YAML file of sweep keys (fit config layout), flat and checked: ``{key: value}``.
     :class:`InputError` naming the file (and the key) when it cannot be read, is not a mapping, or holds a key
     or value a sweep cannot set."""
-    import yaml
-
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file; give a YAML file of config keys (e.g. the best.yaml of "
-                         "`semcorr sweep`)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    data = read_yaml(path, "no such file; give a YAML file of config keys (e.g. the best.yaml of `semcorr sweep`)")
     if data is None:
         return {}
     if not isinstance(data, dict):
