@@ -141,6 +141,22 @@ def predict_scene(
                        "up": [float(x) for x in np.asarray(up).ravel()], "yaws": int(yaws)})
 
 
+def prediction_record(prediction: Prediction, regions: NovelRegions, refinement: dict[str, Any] | None) -> dict[str, Any]:
+    """The fields of ``prediction.json`` that every predicting command writes: the pose (camera frame), the
+    region sizes, the first regions' source and scores (``regions``), the re-estimation rounds, the test-time
+    yaws and the refinement applied (``refinement``: its JSON, None when off)."""
+    return {
+        "T_goal_from_observed": prediction.T_goal_from_observed.tolist(),
+        "frame": "camera (OpenCV: x right, y down, z forward), metres",
+        "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
+        "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
+                    "score_manipulandum": regions.score_b},
+        "reestimation": prediction.info.get("reestimation", []),
+        "test_yaws": prediction.info["yaws"],
+        "refinement": refinement,
+    }
+
+
 def refine_prediction(prediction: Prediction, points_a: np.ndarray, points_b: np.ndarray,
                       up: np.ndarray | None = None, settings: Any = None) -> Any:
     """Collision-free refinement (:func:`semcorr.refine.refine_pose`) of ``prediction`` in place, with the

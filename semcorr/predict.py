@@ -250,7 +250,7 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
     import cv2
 
     from semcorr.geometry import transform_points
-    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
+    from semcorr.inference import (draw_prediction, prediction_record, reestimate_regions, refine_prediction, scene_up,
                                    transfer_regions, whole_object_regions)
     from semcorr.perception.pipeline import cloud_from_scene
     from semcorr.registry import create_backbone
@@ -288,16 +288,8 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
         raise RuntimeError("cv2 failed to encode prediction.png")
     record = {
         "scene": str(path), "checkpoint": str(ckpt), "model": hp.get("model", "semcorr"),
-        "backbone": hp.get("backbone"), "objects": objects,
-        "T_goal_from_observed": T.tolist(),
-        "frame": "camera (OpenCV: x right, y down, z forward), metres",
-        "object_masks": masks_from,
-        "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
-        "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
-                    "score_manipulandum": regions.score_b},
-        "reestimation": prediction.info.get("reestimation", []),
-        "test_yaws": prediction.info["yaws"],
-        "refinement": refinement,
+        "backbone": hp.get("backbone"), "objects": objects, "object_masks": masks_from,
+        **prediction_record(prediction, regions, refinement),
     }
     files = {"prediction.png": png.tobytes()}
     if ns.ply:

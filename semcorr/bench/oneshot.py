@@ -220,7 +220,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
 def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     import cv2
 
-    from semcorr.inference import (draw_prediction, reestimate_regions, refine_prediction, scene_up,
+    from semcorr.inference import (draw_prediction, prediction_record, reestimate_regions, refine_prediction, scene_up,
                                    transfer_regions, whole_object_regions)
     from semcorr.model.demo_data import training_pair
     from semcorr.perception.io import save_demonstration, save_scene
@@ -290,16 +290,8 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     picture = draw_prediction(scene, prediction, full_a.points, text=f"poured {100 * result.success:.0f}%")
     ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     atomic_write_bytes(run_dir / "prediction.png", png.tobytes())
-    atomic_write_text(run_dir / "prediction.json", json.dumps({
-        "T_goal_from_observed": prediction.T_goal_from_observed.tolist(),
-        "frame": "camera (OpenCV: x right, y down, z forward), metres",
-        "roi_points": {"manipulator": len(prediction.roi_a), "manipulandum": len(prediction.roi_b)},
-        "regions": {"source": prediction.regions.source, "score_manipulator": regions.score_a,
-                    "score_manipulandum": regions.score_b},
-        "reestimation": prediction.info.get("reestimation", []),
-        "test_yaws": prediction.info["yaws"],
-        "refinement": refinement,
-    }, indent=2))
+    atomic_write_text(run_dir / "prediction.json",
+                      json.dumps(prediction_record(prediction, regions, refinement), indent=2))
     summary = {
         "task": "mug-pour", "success": result.success, "collision": bool(result.collision),
         "model_input": f"geometry + {cfg.backbone} features" if cfg.model_features else "geometry",
