@@ -19,10 +19,14 @@ from pathlib import Path
 from typing import Any
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test")
+#: commands that, run from the command line, leave the process at once when done (no interpreter teardown)
+FAST_EXIT_COMMANDS = ("predict",)
 
 #: ``semcorr bench NAME`` → ``module:function`` taking ``argv`` and returning an exit code
 BENCHMARKS: dict[str, tuple[str, str]] = {
     "train-speed": ("semcorr.bench.train_speed:main", "training speed of the cross-pose models (ms/step)"),
+    "predict-speed": ("semcorr.bench.predict_speed:main",
+                      "prediction speed of semcorr predict, per stage, idle and under load"),
     "mug-pour": ("semcorr.bench.mug:main_pour", "Mug-Pour benchmark in PyBullet (paper Fig. 5): success vs shots"),
     "mug-rack": ("semcorr.bench.mug:main_rack", "Mug-Rack benchmark in PyBullet (paper section V-A)"),
 }
@@ -56,6 +60,13 @@ def main(args: list[str] | None = None) -> int:
 
     from semcorr.errors import DEBUG_ENV, pop_debug_flag, run_command
 
+    if args is None:
+        from semcorr.timing import note_command_line
+
+        note_command_line()
+    # idle OpenMP threads sleep instead of spinning (read when torch loads, so before any command imports
+    # it): with spinning, two busy processes on few cores slow each other down many times over (docs/prediction-speed.md)
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     debug, argv = pop_debug_flag(list(sys.argv[1:] if args is None else args))
     if debug:
         os.environ[DEBUG_ENV] = "1"  # child processes (bench workers) inherit it
@@ -81,7 +92,15 @@ def main(args: list[str] | None = None) -> int:
         hint = f" Did you mean `semcorr {close[0]}`?" if close else ""
         print(f"semcorr: unknown command {command!r}.{hint} Commands: {', '.join(known)}.", file=sys.stderr)
         return 2
-    return run_command(f"semcorr {command}", lambda: handler(rest))
+    rc = run_command(f"semcorr {command}", lambda: handler(rest))
+    if args is None and command in FAST_EXIT_COMMANDS:
+        # the command's files are written and renamed: skip the interpreter's teardown of torch and its
+        # thread pools (about 0.9 s on 2 cores, a sixth of a prediction's wall time); nothing of this
+        # command waits on an exit handler
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
 
 
 # ---------------------------------------------------------------------------- plugins

@@ -3,13 +3,16 @@
 Shapes carry a leading batch dimension ``B``; points are ``(B, N, 3)`` in metres in whatever frame the caller
 uses (the camera frame throughout semcorr); transforms are ``(B, 4, 4)`` homogeneous matrices named
 ``T_x_from_y`` (see :mod:`semcorr.types`). Everything is differentiable and device/dtype-agnostic.
+
+``roma`` (whose import pulls in ``torch._dynamo``: seconds on a small CPU) is imported only where a
+gradient flows through a Procrustes solve or a random rotation is drawn (training); prediction uses the
+closed forms here.
 """
 
 from __future__ import annotations
 
 import math
 
-import roma
 import torch
 
 EPS = 1e-8
@@ -22,6 +25,29 @@ def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     T[..., :3, 3] = t
     T[..., 3, 3] = 1.0
     return T
+
+
+def rotvec_to_rotmat(rotvec: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """(..., 3, 3) rotations of the rotation vectors ``rotvec`` (..., 3) (axis × angle, radians): Rodrigues'
+    formula, and its first-order form ``I + [v]×`` below angle ``eps`` (finite gradients at 0)."""
+    theta = rotvec.norm(dim=-1, keepdim=True)  # (..., 1)
+    axis = rotvec / theta.clamp_min(eps)
+    x, y, z = axis.unbind(-1)
+    zero = torch.zeros_like(x)
+    K = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotvec.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(K)
+    s, c = torch.sin(theta).unsqueeze(-1), (1 - torch.cos(theta)).unsqueeze(-1)
+    rodrigues = eye + s * K + c * (K @ K)
+    vx, vy, vz = rotvec.unbind(-1)
+    first_order = eye + torch.stack([zero, -vz, vy, vz, zero, -vx, -vy, vx, zero], dim=-1).reshape_as(K)
+    return torch.where((theta < eps).unsqueeze(-1), first_order, rodrigues)
+
+
+def geodesic_distance(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
+    """(...,) angle in radians between rotations (..., 3, 3): ``2 asin(|R1 - R2|_F / (2√2))`` (accurate for
+    nearby rotations, unlike the trace formula)."""
+    chord = torch.linalg.matrix_norm(R2 - R1) / (2.0 * math.sqrt(2.0))
+    return 2.0 * torch.asin(chord.clamp_max(1.0))
 
 
 def transform_points(T, points):
@@ -57,9 +83,10 @@ def weighted_procrustes(
     ``src``, ``tgt``: (B, N, 3) corresponding points (metres, one frame). ``weights``: (B, N) ≥ 0 or None
     (uniform); they are normalised per batch item, with ``eps`` guarding an all-zero row (→ uniform-ish).
     The rotation is proper (det = +1; reflections are fixed by flipping the smallest singular direction),
-    computed with :func:`roma.special_procrustes`, whose backward pass is regularised by ``gradient_eps``
-    so gradients stay finite for planar, collinear or otherwise degenerate clouds. Computed in float32
-    (float64 for float64 input) outside autocast.
+    computed with :func:`roma.special_procrustes` when a gradient will flow, whose backward pass is
+    regularised by ``gradient_eps`` so gradients stay finite for planar, collinear or otherwise degenerate
+    clouds; without gradients (prediction) by :func:`nearest_rotation` (the same optimum to float rounding,
+    without importing roma). Computed in float32 (float64 for float64 input) outside autocast.
     """
     if src.shape != tgt.shape or src.shape[-1] != 3:
         raise ValueError(f"weighted_procrustes: src {tuple(src.shape)} and tgt {tuple(tgt.shape)} must both be (B, N, 3)")
@@ -74,12 +101,26 @@ def weighted_procrustes(
 _ROMA_WARM: set[torch.device] = set()
 
 
+def nearest_rotation(M: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) the proper rotation nearest (Frobenius) to each ``M`` (..., 3, 3): ``U diag(1, 1, ±1) Vᵀ``
+    from the SVD ``M = U S Vᵀ``, the sign making det = +1 (the smallest singular direction is flipped for a
+    reflection). Not for backpropagation through degenerate ``M`` (use :func:`weighted_procrustes`)."""
+    U, _, Vt = torch.linalg.svd(M)
+    sign = torch.sign(torch.linalg.det(U) * torch.linalg.det(Vt))
+    sign = torch.where(sign == 0, torch.ones_like(sign), sign)
+    D = torch.ones(*M.shape[:-2], 3, dtype=M.dtype, device=M.device)
+    D[..., 2] = sign
+    return (U * D.unsqueeze(-2)) @ Vt
+
+
 def _roma_constants_outside_inference_mode(device: torch.device) -> None:
     """roma caches a constant per device the first time it is used. Built inside ``torch.inference_mode`` (a
     validation or prediction pass), it is an inference tensor, and every later training step of the process
     fails in backward ("Inference tensors cannot be saved for backward"): build it outside, once per device."""
     if device in _ROMA_WARM:
         return
+    import roma
+
     build = getattr(getattr(roma, "mappings", None), "_cached_horn_map", None)  # absent in other roma versions
     if build is not None:
         with torch.inference_mode(False):
@@ -98,14 +139,21 @@ def _weighted_procrustes(src, tgt, weights, eps, gradient_eps):
     tgt_c = tgt - tgt_mean.unsqueeze(-2)
     # M = Σ w (tgt_c)(src_c)^T; the rotation closest to M is the optimal R (Umeyama)
     M = (w * tgt_c).transpose(-1, -2) @ src_c
-    _roma_constants_outside_inference_mode(M.device)
-    R = roma.special_procrustes(M, gradient_eps=gradient_eps)
+    if torch.is_grad_enabled() and M.requires_grad:
+        import roma
+
+        _roma_constants_outside_inference_mode(M.device)
+        R = roma.special_procrustes(M, gradient_eps=gradient_eps)
+    else:
+        R = nearest_rotation(M)
     t = tgt_mean - (R @ src_mean.unsqueeze(-1)).squeeze(-1)
     return make_transform(R, t)
 
 
 def random_rotation(batch: int, generator: torch.Generator | None = None, dtype=torch.float32, device=None) -> torch.Tensor:
     """(B, 3, 3) rotations uniformly distributed on SO(3)."""
+    import roma
+
     return roma.random_rotmat(batch, dtype=dtype, device=device, generator=generator)
 
 
@@ -121,7 +169,7 @@ def random_yaw(
     axis_t = torch.as_tensor(axis, dtype=dtype, device=device)
     axis_t = axis_t / axis_t.norm().clamp_min(EPS)
     angle = (torch.rand(batch, generator=generator, dtype=dtype, device=device) * 2 - 1) * math.pi
-    return roma.rotvec_to_rotmat(angle.unsqueeze(-1) * axis_t)
+    return rotvec_to_rotmat(angle.unsqueeze(-1) * axis_t)
 
 
 def random_se3(
@@ -140,7 +188,7 @@ def random_se3(
 def rotation_error_deg(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     """Geodesic angle between rotations (B, 3, 3) (or the rotation blocks of (B, 4, 4)) → (B,) degrees."""
     R_pred, R_gt = R_pred[..., :3, :3], R_gt[..., :3, :3]
-    return torch.rad2deg(roma.rotmat_geodesic_distance(R_pred, R_gt))
+    return torch.rad2deg(geodesic_distance(R_pred, R_gt))
 
 
 def translation_error(T_pred: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
@@ -173,7 +221,7 @@ def rotation_to_z(up: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
     x = torch.zeros_like(u)
     x[..., 0] = 1.0
     axis = torch.where(sin > eps, axis / sin.clamp_min(eps), x)
-    return roma.rotvec_to_rotmat(axis * angle)
+    return rotvec_to_rotmat(axis * angle)
 
 
 def yaw_to_x(direction: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:

@@ -20,6 +20,7 @@ from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
 from semcorr.perception.features import FeatureSettings
 from semcorr.perception.pipeline import CloudOptions, cloud_from_scene
+from semcorr.timing import stage
 from semcorr.types import Demonstration, DepthView, ObjectCloud, RegionOfInteraction, Scene
 
 
@@ -110,6 +111,7 @@ def predict_scene(
     cloud_options: CloudOptions | None = None,
     up: np.ndarray | None = None,
     yaws: int = DEFAULT_TEST_YAWS,
+    max_points: int | None = None,
 ) -> Prediction:
     """Predict ``T_goal_from_observed`` for ``scene`` with a trained ``CrossPoseModule``.
 
@@ -119,7 +121,10 @@ def predict_scene(
     world-up direction in the camera frame (default: the scene's table normal, :func:`scene_up`, as for the
     demonstrations).
     ``yaws``: test-time yaw augmentation of the model (``CrossPoseModule.predict_transform``; 1 = off; the
-    project's default, :data:`semcorr.defaults.DEFAULT_TEST_YAWS`, when not given).
+    project's default, :data:`semcorr.defaults.DEFAULT_TEST_YAWS`, when not given). ``max_points``: the
+    model sees at most that many points per region (:func:`spread_subset`: evenly spaced in pixel order,
+    deterministic), e.g. the training's ``num_points``; None (default) = all of them. The prediction's
+    ``roi_a``/``roi_b`` stay the whole regions.
     """
     expected = int(getattr(module, "feature_dim", 0))
     got = 0 if backbone is None else int(backbone.feature_dim)
@@ -131,20 +136,37 @@ def predict_scene(
         )
     crop_a = [scene.mask_a] if scene.mask_a is not None else None
     crop_b = [scene.mask_b] if scene.mask_b is not None else None
-    roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options, crop_a)
-    roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options, crop_b)
-    if up is None:
-        up = scene_up(scene)
-    T = module.predict_transform(roi_a.points, roi_a.features, roi_b.points, roi_b.features, up=up, yaws=yaws)
+    with stage("features"):
+        roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options,
+                                 crop_a)
+        roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options,
+                                 crop_b)
+        if up is None:
+            up = scene_up(scene)
+    in_a, in_b = (roi_a, roi_b) if max_points is None else (spread_subset(roi_a, max_points),
+                                                             spread_subset(roi_b, max_points))
+    T = module.predict_transform(in_a.points, in_a.features, in_b.points, in_b.features, up=up, yaws=yaws)
     return Prediction(np.asarray(T, np.float64), roi_a, roi_b, regions,
                       {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b),
-                       "up": [float(x) for x in np.asarray(up).ravel()], "yaws": int(yaws)})
+                       "up": [float(x) for x in np.asarray(up).ravel()], "yaws": int(yaws),
+                       "model_points": [len(in_a), len(in_b)]})
+
+
+def spread_subset(cloud: ObjectCloud, n: int) -> ObjectCloud:
+    """At most ``n`` points of ``cloud``, evenly spaced in its row order (back-projection's pixel order, so
+    spread over the region's image area); the cloud itself when it has no more. ``n`` ≥ 1."""
+    if n < 1:
+        raise InputError(f"max_points must be >= 1, got {n}")
+    if len(cloud) <= n:
+        return cloud
+    return cloud.subset(np.unique(np.linspace(0, len(cloud) - 1, n).round().astype(np.int64)))
 
 
 def prediction_record(prediction: Prediction, regions: NovelRegions, refinement: dict[str, Any] | None) -> dict[str, Any]:
     """The fields of ``prediction.json`` that every predicting command writes: the pose (camera frame), the
     region sizes, the first regions' source and scores (``regions``), the re-estimation rounds, the test-time
-    yaws and the refinement applied (``refinement``: its JSON, None when off)."""
+    yaws, the points the model saw per region (``model_points``: all of them unless ``max_points``) and the
+    refinement applied (``refinement``: its JSON, None when off)."""
     return {
         "T_goal_from_observed": prediction.T_goal_from_observed.tolist(),
         "frame": "camera (OpenCV: x right, y down, z forward), metres",
@@ -153,6 +175,8 @@ def prediction_record(prediction: Prediction, regions: NovelRegions, refinement:
                     "score_manipulandum": regions.score_b},
         "reestimation": prediction.info.get("reestimation", []),
         "test_yaws": prediction.info["yaws"],
+        **({"model_points": dict(zip(("manipulator", "manipulandum"), prediction.info["model_points"]))}
+           if "model_points" in prediction.info else {}),
         "refinement": refinement,
     }
 
@@ -349,6 +373,7 @@ def reestimate_regions(
     up: np.ndarray | None = None,
     clouds: tuple[ObjectCloud, ObjectCloud] | None = None,
     yaws: int = DEFAULT_TEST_YAWS,
+    max_points: int | None = None,
 ) -> tuple[Prediction, list[dict[str, Any]]]:
     """Predict, then re-estimate the regions of interaction at the predicted pose and predict again.
 
@@ -359,12 +384,13 @@ def reestimate_regions(
     the model predicts again from them, ``iterations`` times (0 = a single prediction). Returns the last
     prediction and, per round, the overlap (IoU, 2-D masks) between the regions used and the re-estimated
     ones: near 1 means the prediction reproduces its own input regions. ``clouds``: the scene's whole
-    observed clouds (A, B) when the caller has them already (else they are back-projected here). ``yaws``:
-    test-time yaw augmentation of every prediction (:func:`predict_scene`).
+    observed clouds (A, B) when the caller has them already (else they are back-projected here). ``yaws``,
+    ``max_points``: of every prediction (:func:`predict_scene`).
     """
     if iterations < 0:
         raise ValueError(f"reestimate_regions: iterations must be >= 0, got {iterations}")
-    pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws)
+    pred = predict_scene(module, scene, regions, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws,
+                         max_points=max_points)
     rounds: list[dict[str, Any]] = []
     if iterations == 0:
         pred.info["reestimation"] = rounds
@@ -372,15 +398,17 @@ def reestimate_regions(
     up = np.asarray(pred.info["up"], np.float64)  # the table plane is fitted once, not every round
     full_a, full_b = clouds or (cloud_from_scene(scene, scene.mask_a, None), cloud_from_scene(scene, scene.mask_b, None))
     for _ in range(iterations):
-        roi = roi_estimator.estimate(full_a, full_b, np.stack([np.eye(4), pred.T_goal_from_observed]),
-                                     scene.frame.depth.shape)
-        mask_a, mask_b = roi.mask_a & scene.mask_a, roi.mask_b & scene.mask_b
+        with stage("re-estimation"):
+            roi = roi_estimator.estimate(full_a, full_b, np.stack([np.eye(4), pred.T_goal_from_observed]),
+                                         scene.frame.depth.shape)
+            mask_a, mask_b = roi.mask_a & scene.mask_a, roi.mask_b & scene.mask_b
         rounds.append({"iou_a": mask_iou(mask_a, pred.regions.mask_a), "iou_b": mask_iou(mask_b, pred.regions.mask_b),
                        "points_a": int(mask_a.sum()), "points_b": int(mask_b.sum())})
         if mask_a.sum() < 32 or mask_b.sum() < 32:  # the prediction left the objects apart: keep it
             break
         new = NovelRegions(mask_a, mask_b, regions.score_a, regions.score_b, source=f"{regions.source}+reestimated")
-        pred = predict_scene(module, scene, new, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws)
+        pred = predict_scene(module, scene, new, backbone, feature_cache_dir=feature_cache_dir, up=up, yaws=yaws,
+                             max_points=max_points)
     pred.info["reestimation"] = rounds
     return pred, rounds
 

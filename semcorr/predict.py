@@ -10,6 +10,16 @@ For every scene it writes, into ``--out/<scene name>/``:
   (:func:`semcorr.inference.draw_prediction`);
 * with ``--ply``, ``manipulator_predicted.ply`` and ``manipulandum.ply``.
 
+``prediction.json`` also holds ``timings_s``, where the seconds went (:mod:`semcorr.timing`): start-up (the
+process's life before this command's code ran: interpreter and imports, when run from the command line),
+imports, checks, model load, backbone load, demo processing, segmentation, part matching, features, model
+passes (each one also in ``model_passes_s``), re-estimation, refinement, picture, writing; then "prediction
+stage" (part matching through refinement: what a robot waits for once everything is loaded) and "total"
+(process start, or the command's start in-process, until the scene's files are written). The stages
+before the first scene are paid once per command and repeated in every scene's record. The model runs
+on the CPU with ``--threads`` threads (default: the cores this process may use); the command never needs
+Lightning, the simulator or W&B, so it starts in a few seconds.
+
 A scene without object masks is segmented unsupervised (table-plane removal + clustering, roles decided
 by feature similarity to the demonstration's objects; :mod:`semcorr.perception.segment`).
 
@@ -72,15 +82,41 @@ def _parser() -> argparse.ArgumentParser:
                              f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input or one trained on "
                              "the whole objects)")
     parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
+    parser.add_argument("--max-points", type=int, default=None, metavar="N",
+                        help="the model sees at most N points per region (evenly spaced; e.g. the training's "
+                             "num_points, 256 for configs/fit-cpu.yaml): faster model passes; default all points")
     parser.add_argument("--ply", action="store_true", help="also write PLY point clouds")
+    parser.add_argument("--device", default=None, metavar="DEV",
+                        help="where the model and the feature backbone run, e.g. cpu, cuda, cuda:1 (default: cuda when "
+                             "a GPU is visible, else cpu)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="CPU threads of the model and backbone (default: the cores this process may use)")
     return parser
+
+
+#: the stages that make up the "prediction stage" (after everything is loaded and the demo processed)
+PREDICTION_STAGES = ("part matching", "features", "model passes", "re-estimation", "refinement")
 
 
 def main(argv: list[str] | None = None) -> int:
     """``semcorr predict``; raises :class:`~semcorr.errors.SemcorrError` for bad input (``semcorr.cli.main``
     prints it as one line)."""
+    import time
+
+    from semcorr.timing import StageTimes, command_line_uptime, recording
+
+    started = time.perf_counter()
+    startup = command_line_uptime()
+    times = StageTimes()
+    if startup is not None:
+        times.add("start-up", startup)
     ns = _parser().parse_args(argv)
-    return _run(ns)
+    if ns.threads is not None and ns.threads < 1:
+        raise InputError(f"--threads {ns.threads}: must be >= 1")
+    if ns.max_points is not None and ns.max_points < 1:
+        raise InputError(f"--max-points {ns.max_points}: must be >= 1 (or leave it out for all points)")
+    with recording(times):
+        return _run(ns, times, started - (startup or 0.0))
 
 
 # ------------------------------------------------------------------------------ checks before any work
@@ -176,29 +212,61 @@ def _scene_geometry(path: str, scene: Scene) -> tuple[Any, Any, np.ndarray] | No
         raise InputError(f"--scene {path}: {exc}") from exc
 
 
-def _run(ns: argparse.Namespace) -> int:
-    from semcorr.model.checkpoint import check_file
+def _run(ns: argparse.Namespace, times: Any, t0: float) -> int:
+    from semcorr.timing import stage
 
-    ckpt = check_file(ns.ckpt)
-    check_prediction_flags(ns.reestimate, ns.yaws, ns.d_thres)
-    out_dirs = _output_dirs(ns)
-    scenes = _load_scenes(ns)  # the cheap checks first: a mistyped path fails in a moment
-    _check_plugin("roi_estimators", ns.roi_estimator, "--roi-estimator")
-    _check_plugin("trackers", ns.tracker, "--tracker")
-    demo = _load_demo(ns)
-    geometry = [_scene_geometry(path, scene) for path, scene in zip(ns.scene, scenes)]
-    return _predict(ns, ckpt, scenes, demo, geometry, out_dirs)
+    with stage("imports"):  # what every prediction needs; the rest is imported where it is used
+        import cv2  # noqa: F401
+        import torch
+
+        from semcorr.model.checkpoint import check_file
+        from semcorr.model.predictor import CrossPosePredictor  # noqa: F401
+        from semcorr.timing import available_cores
+    threads = ns.threads or available_cores()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with stage("checks"):
+            ckpt = check_file(ns.ckpt)
+            check_prediction_flags(ns.reestimate, ns.yaws, ns.d_thres)
+            out_dirs = _output_dirs(ns)
+            scenes = _load_scenes(ns)  # the cheap checks first: a mistyped path fails in a moment
+            _check_plugin("roi_estimators", ns.roi_estimator, "--roi-estimator")
+            _check_plugin("trackers", ns.tracker, "--tracker")
+            demo = _load_demo(ns)
+            geometry = [_scene_geometry(path, scene) for path, scene in zip(ns.scene, scenes)]
+        return _predict(ns, ckpt, scenes, demo, geometry, out_dirs, times, t0, threads)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _timings(times: Any, t0: float) -> dict[str, float]:
+    """The record's ``timings_s``: every stage so far, the prediction stage's sum and the total."""
+    import time
+
+    out = times.rounded()
+    out["prediction stage"] = round(times.total(PREDICTION_STAGES), 4)
+    out["total"] = round(time.perf_counter() - t0, 4)
+    return out
 
 
 def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any, geometry: list,
-             out_dirs: list[Path]) -> int:
-    from rich.progress import track
-
-    from semcorr.model.checkpoint import load_module
+             out_dirs: list[Path], times: Any, t0: float, threads: int) -> int:
+    from semcorr.model.checkpoint import load_predictor
     from semcorr.perception.pipeline import process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
+    from semcorr.timing import StageTimes, recording, stage
 
-    module = load_module(ckpt, map_location="cpu")
+    import torch
+
+    try:
+        device = torch.device(ns.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    except RuntimeError as exc:
+        raise InputError(f"--device {ns.device}: {exc}; give e.g. cpu or cuda") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"--device {ns.device}: no CUDA GPU is visible here; leave --device out or give cpu")
+    with stage("model load"):
+        module = load_predictor(ckpt, map_location=device)
     hp = module.hparams
     objects = hp.get("objects", "region")
     try:
@@ -215,31 +283,45 @@ def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any,
     if novel_roi == "matcher":
         _check_plugin("part_matchers", ns.part_matcher, "--part-matcher")
 
-    backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
-    roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
-    try:
-        roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
-    except SemcorrError:
-        raise
-    except ValueError as exc:  # the demonstration's data cannot be used (no table, objects never meet, …)
-        raise InputError(f"--demo {ns.demo}: {exc}") from exc
-    matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
+    with stage("backbone load"):
+        backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
+        if backbone is not None:
+            backbone.to(device)
+        matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
+    with stage("demo processing"):
+        roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
+        try:
+            roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(ns.tracker))
+        except SemcorrError:
+            raise
+        except ValueError as exc:  # the demonstration's data cannot be used (no table, objects never meet, …)
+            raise InputError(f"--demo {ns.demo}: {exc}") from exc
+    shared = times.stages.copy()  # paid once per command: repeated in every scene's record
     demo_features: tuple[np.ndarray, np.ndarray] | None = None
-    items = list(zip(ns.scene, scenes, geometry, out_dirs))
-    for path, scene, geo, out in track(items, description="predicting", transient=True):
-        try:
-            record, files, demo_features = _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi,
-                                                        backbone, roi_estimator, matcher, scene, geo, path,
-                                                        demo_features)
-        except (SemcorrError, ValueError) as exc:  # the scene cannot be used (segmentation, regions off the objects)
-            raise InputError(f"--scene {path}: {exc}") from exc
-        try:
-            for name, data in files.items():
-                atomic_write_bytes(out / name, data)
-            atomic_write_text(out / "prediction.json", json.dumps(record, indent=2))  # last: its presence = complete
-        except OSError as exc:  # a full disk, a folder made read-only meanwhile
-            raise InputError(f"cannot write the predictions of --scene {path} into {out}: {exc.strerror or exc}") from exc
-        print(f"{scene.name}: {out / 'prediction.json'}")
+    for path, scene, geo, out in zip(ns.scene, scenes, geometry, out_dirs):
+        scene_times = StageTimes()
+        scene_times.stages.update(shared)
+        with recording(scene_times):
+            try:
+                record, files, demo_features = _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi,
+                                                            backbone, roi_estimator, matcher, scene, geo, path,
+                                                            demo_features)
+            except (SemcorrError, ValueError) as exc:  # the scene cannot be used (segmentation, regions off the objects)
+                raise InputError(f"--scene {path}: {exc}") from exc
+            try:
+                with stage("writing"):
+                    for name, data in files.items():
+                        atomic_write_bytes(out / name, data)
+                record["timings_s"] = _timings(scene_times, t0)
+                record["model_passes_s"] = [round(x, 4) for x in scene_times.each.get("model passes", [])]
+                record["threads"], record["device"] = threads, str(module.device)
+                atomic_write_text(out / "prediction.json", json.dumps(record, indent=2))  # last: its presence = complete
+            except OSError as exc:  # a full disk, a folder made read-only meanwhile
+                raise InputError(f"cannot write the predictions of --scene {path} into {out}: "
+                                 f"{exc.strerror or exc}") from exc
+        t = record["timings_s"]
+        print(f"{scene.name}: {out / 'prediction.json'} (prediction {t['prediction stage']:.2f} s, "
+              f"total {t['total']:.2f} s, {threads} thread{'s' if threads > 1 else ''})")
     return 0
 
 
@@ -254,6 +336,7 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
                                    transfer_regions, whole_object_regions)
     from semcorr.perception.pipeline import cloud_from_scene
     from semcorr.registry import create_backbone
+    from semcorr.timing import stage
 
     hp = module.hparams
     masks_from = "given"
@@ -261,29 +344,33 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
         from semcorr.perception.pipeline import demo_clouds
         from semcorr.perception.segment import segment_scene
 
-        seg_backbone = backbone if backbone is not None else create_backbone(DEFAULT_BACKBONE)
-        if demo_features is None:
-            whole_a, whole_b = demo_clouds(demo, seg_backbone)
-            demo_features = (whole_a.features, whole_b.features)
-        scene = segment_scene(scene, seg_backbone, *demo_features)
-        masks_from = "plane_cluster"
-        full_a = cloud_from_scene(scene, scene.mask_a, None)
-        full_b = cloud_from_scene(scene, scene.mask_b, None)
-        up = scene_up(scene)
+        with stage("segmentation"):
+            seg_backbone = backbone if backbone is not None else create_backbone(DEFAULT_BACKBONE)
+            if demo_features is None:
+                whole_a, whole_b = demo_clouds(demo, seg_backbone)
+                demo_features = (whole_a.features, whole_b.features)
+            scene = segment_scene(scene, seg_backbone, *demo_features)
+            masks_from = "plane_cluster"
+            full_a = cloud_from_scene(scene, scene.mask_a, None)
+            full_b = cloud_from_scene(scene, scene.mask_b, None)
+            up = scene_up(scene)
     else:
         full_a, full_b, up = geo
-    if novel_roi == "whole":
-        regions = whole_object_regions(scene)
-    else:
-        regions = transfer_regions(matcher, demo, roi, scene, up=up)
+    with stage("part matching"):
+        if novel_roi == "whole":
+            regions = whole_object_regions(scene)
+        else:
+            regions = transfer_regions(matcher, demo, roi, scene, up=up)
     prediction, _ = reestimate_regions(module, scene, regions, roi_estimator, backbone, rounds,
-                                       clouds=(full_a, full_b), up=up, yaws=ns.yaws)
+                                       clouds=(full_a, full_b), up=up, yaws=ns.yaws, max_points=ns.max_points)
     refinement: dict[str, Any] | None = None
     if ns.refine:
-        refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
+        with stage("refinement"):
+            refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
     T = prediction.T_goal_from_observed
-    picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
-    ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    with stage("picture"):
+        picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 RGB image
         raise RuntimeError("cv2 failed to encode prediction.png")
     record = {

@@ -2,8 +2,8 @@
 interpenetrate the manipulandum).
 
 Everything is in the camera frame, metres. The manipulandum B is a point cloud (M, 3) with **outward**
-unit normals: given, or estimated with open3d (:func:`estimate_normals`) and oriented **towards the
-camera** — every point of a single-view cloud was seen, so its outward surface faces the camera (this is
+unit normals: given, or estimated by PCA of the neighbours (:func:`estimate_normals`) and oriented
+**towards the camera** — every point of a single-view cloud was seen, so its outward surface faces the camera (this is
 also right inside a mug's cavity, where orienting away from the centroid would flip the inner wall).
 For full (all-around) clouds pass normals, e.g. from the mesh.
 
@@ -46,8 +46,8 @@ class RefineSettings:
     ``max_iterations``: search rounds (more than one only while no direction clears within the cap).
     ``keep_partial``: when unresolved, keep the least penetrating pose found (False: the original pose).
     ``max_lateral``: largest tangential offset of a penetrating point from its nearest B point (None: 3 × B's
-    median point spacing). ``normal_radius`` / ``normal_max_nn``: open3d normal estimation neighbourhood;
-    ``camera_location``: point (camera frame) estimated normals are oriented towards.
+    median point spacing). ``normal_radius`` / ``normal_max_nn``: normal estimation neighbourhood (the
+    points within the radius, at most that many); ``camera_location``: point (camera frame) estimated normals are oriented towards.
     """
 
     contact_radius: float = 0.02
@@ -175,18 +175,30 @@ def _direction(v, what: str) -> np.ndarray:
 
 
 def estimate_normals(points_b: np.ndarray, settings: RefineSettings = RefineSettings()) -> np.ndarray:
-    """(M, 3) unit normals of (M, 3) camera-frame points (metres) by open3d (hybrid radius / k-NN PCA),
-    oriented towards ``settings.camera_location`` (outward for a single-view observation)."""
-    import open3d as o3d
-
+    """(M, 3) unit normals of (M, 3) camera-frame points (metres): per point, the direction of least spread
+    (PCA) of its at most ``normal_max_nn`` nearest points within ``normal_radius`` (itself included; open3d's
+    hybrid search), oriented towards ``settings.camera_location`` (outward for a single-view observation). A
+    point with fewer than 3 such neighbours gets the direction to the camera."""
     pts = _points(points_b, "points_b")
     if len(pts) < 3:
         raise ValueError(f"points_b has {len(pts)} points; normal estimation needs at least 3 (or pass normals_b)")
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(settings.normal_radius),
-                                                              max_nn=int(settings.normal_max_nn)))
-    pcd.orient_normals_towards_camera_location(np.asarray(settings.camera_location, dtype=np.float64))
-    return np.asarray(pcd.normals)
+    k = min(int(settings.normal_max_nn), len(pts))
+    dist, idx = cKDTree(pts).query(pts, k=k, distance_upper_bound=float(settings.normal_radius))
+    found = np.isfinite(dist)  # (M, k): neighbours within the radius (the rest are padded with M)
+    count = found.sum(axis=1)
+    neigh = pts[np.where(found, idx, 0)] * found[..., None]  # (M, k, 3), zeros where none
+    centre = neigh.sum(axis=1) / np.maximum(count, 1)[:, None]
+    centred = (neigh - centre[:, None]) * found[..., None]
+    cov = np.einsum("mki,mkj->mij", centred, centred)
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[..., 0]
+    to_camera = np.asarray(settings.camera_location, dtype=np.float64) - pts
+    few = count < 3
+    if few.any():
+        normals[few] = to_camera[few] / np.maximum(np.linalg.norm(to_camera[few], axis=1, keepdims=True), 1e-12)
+    flip = (normals * to_camera).sum(axis=1) < 0
+    normals[flip] *= -1.0
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
 def _unit_normals(normals_b, n_points: int, eps: float = 1e-12) -> np.ndarray:

@@ -279,3 +279,36 @@ def test_weights_files_of_one_name_are_told_apart_by_content(tmp_path):
     ids = [file_weights_id(tmp_path / p) for p in ("a/w.pt", "b/w.pt")]
     assert ids[0] != ids[1] and all(i.startswith("file:w.pt:") for i in ids)
     assert file_weights_id(tmp_path / "c.pt").split(":")[-1] == ids[0].split(":")[-1]  # same content, same digest
+
+
+@pytest.mark.parametrize("timm_name", ["vit_small_patch14_dinov2", "vit_small_patch8_224.dino"])
+def test_plain_vit_loads_timm_weights_and_computes_timm_facets(timm_name):
+    """The plain-PyTorch ViT (no timm import at prediction) takes a timm state dict strictly and gives
+    timm's facets and final tokens bit for bit (up to float rounding), at the pretraining grid and at
+    another size and stride (interpolated position embeddings)."""
+    from semcorr_plugins.backbones.vit import ViTFacetExtractor, load_strict
+    from semcorr_plugins.backbones.vit_net import create_vit
+
+    torch.manual_seed(0)
+    ref = create_timm_vit(timm_name).eval()
+    with torch.no_grad():  # timm initialises LayerScale to 1e-5 and the embeddings to ~0: make them count
+        for name, p in ref.named_parameters():
+            if "gamma" in name or "embed" in name or "token" in name:
+                p.copy_(torch.randn_like(p) * 0.5)
+    plain = create_vit(timm_name, empty=True)
+    load_strict(plain, ref.state_dict(), "timm", "test")
+    plain.eval()
+    size = ref.patch_embed.img_size[0]
+    with torch.no_grad():
+        x = torch.randn(1, 3, size, size)
+        torch.testing.assert_close(plain(x), ref.forward_features(x), atol=1e-5, rtol=1e-5)
+        patch = ref.patch_embed.patch_size[0]
+        wanted = [(0, "key"), (5, "query"), (8, "token"), (11, "value"), (11, "token")]
+        for stride, hw in ((patch, (patch * 6, patch * 9)), (patch // 2, (patch * 5, patch * 4))):
+            img = torch.randn(2, 3, *hw)
+            got = ViTFacetExtractor(plain, stride).forward_facets(img, wanted)
+            want = ViTFacetExtractor(ref, stride).forward_facets(img, wanted)
+            for key in wanted:
+                torch.testing.assert_close(got[key], want[key], atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="no plain ViT named"):
+        create_vit("vit_huge_patch14")

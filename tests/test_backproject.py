@@ -77,3 +77,22 @@ def test_pixels_to_mask_dilation():
     assert m.sum() == 1 and m[5, 5]
     m2 = pixels_to_mask(np.array([[5, 5]]), (20, 20), dilation=2)
     assert m2[5, 7] and m2[7, 5] and not m2[7, 7] and m2.sum() > 9
+
+
+def test_statistical_outlier_removal_keeps_what_open3d_keeps():
+    """The k-d tree implementation keeps exactly the points open3d's remove_statistical_outlier keeps."""
+    import open3d as o3d
+
+    from semcorr.perception.backproject import statistical_outlier_index
+
+    rng = np.random.default_rng(0)
+    surface = rng.normal(size=(3000, 3)) * [0.04, 0.04, 0.002] + [0.0, 0.0, 0.6]
+    strays = rng.uniform(-0.1, 0.1, size=(60, 3)) + [0.0, 0.0, 0.6]
+    points = np.concatenate([surface, strays])[rng.permutation(3060)]
+    for k, ratio in ((20, 2.0), (8, 1.0)):
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        _, ref = pcd.remove_statistical_outlier(nb_neighbors=k, std_ratio=ratio)
+        kept = statistical_outlier_index(points, k, ratio)
+        np.testing.assert_array_equal(kept, np.sort(np.asarray(ref)))
+        assert 0 < len(kept) < len(points)
+    assert len(statistical_outlier_index(points[:10], 20)) == 10  # fewer points than neighbours: all kept

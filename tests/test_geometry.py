@@ -296,3 +296,40 @@ def test_procrustes_in_inference_mode_first_does_not_break_later_training():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+# ---------------------------------------------------------------------------- closed forms without roma
+def test_rotvec_geodesic_and_nearest_rotation_match_roma():
+    """The closed forms prediction uses instead of roma (whose import costs seconds) give roma's answers:
+    Rodrigues (and its first-order form near 0), the chord-based geodesic angle, and the nearest proper
+    rotation (also for reflections and rank-deficient matrices)."""
+    import roma
+
+    g = torch.Generator().manual_seed(0)
+    v = torch.randn(500, 3, generator=g, dtype=torch.float64) * 2.0
+    v[:5] *= 1e-9  # below eps: the first-order branch
+    torch.testing.assert_close(geo.rotvec_to_rotmat(v), roma.rotvec_to_rotmat(v), atol=1e-12, rtol=0)
+    R1, R2 = roma.random_rotmat(500, dtype=torch.float64, generator=g), roma.random_rotmat(500, dtype=torch.float64, generator=g)
+    torch.testing.assert_close(geo.geodesic_distance(R1, R2), roma.rotmat_geodesic_distance(R1, R2), atol=1e-10, rtol=0)
+    M = torch.randn(500, 3, 3, generator=g, dtype=torch.float64)
+    M[:50, :, 2] = 0.0  # rank 2
+    M[50:100] = -M[50:100].transpose(1, 2)  # many with det < 0
+    R = geo.nearest_rotation(M)
+    torch.testing.assert_close(R, roma.special_procrustes(M), atol=1e-9, rtol=0)
+    assert bool(geo.is_rigid(geo.make_transform(R, torch.zeros(500, 3, dtype=torch.float64))).all())
+
+
+def test_weighted_procrustes_without_gradients_equals_the_differentiable_solve():
+    """Prediction (no gradient) solves Procrustes in closed form, training through roma: same transform."""
+    g = torch.Generator().manual_seed(3)
+    src = torch.randn(4, 30, 3, generator=g)
+    T = geo.random_se3(4, generator=g)
+    tgt = geo.transform_points(T, src) + 0.01 * torch.randn(4, 30, 3, generator=g)
+    w = torch.rand(4, 30, generator=g)
+    with torch.no_grad():
+        fast = geo.weighted_procrustes(src, tgt, w)
+    src_grad = src.clone().requires_grad_(True)
+    slow = geo.weighted_procrustes(src_grad, tgt, w)
+    assert slow.requires_grad
+    torch.testing.assert_close(fast, slow.detach(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(fast, T, atol=0.02, rtol=0)

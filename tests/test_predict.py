@@ -335,3 +335,106 @@ def test_prediction_picture_has_a_legend_and_colours_no_object_has():
     assert rows.max() - rows.min() < 120  # one panel, in a corner
     assert (rows.min() < 10 or rows.max() > 230) and (cols.min() < 10 or cols.max() > 310)
     assert not bright[scene.mask_a | scene.mask_b].any()  # the panel leaves the objects visible
+
+
+# ---------------------------------------------------------------------------- speed: breakdown and imports
+STAGES = ("imports", "checks", "model load", "backbone load", "demo processing", "part matching", "features",
+          "model passes", "re-estimation", "refinement", "picture", "writing")
+
+
+@pytest.mark.slow
+def test_prediction_json_breaks_the_time_down_by_stage(trained, capsys):
+    """Every stage is timed; the prediction stage is the sum of its parts, the total covers them all, each
+    model pass is listed, and --threads is used for the prediction and undone afterwards."""
+    out = trained / "timed"
+    before = torch.get_num_threads()
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+               str(trained / "scene"), "--out", str(out), "--part-matcher", "nearest_neighbor", "--threads", "1",
+               "--reestimate", "2"])
+    assert rc == 0 and torch.get_num_threads() == before
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    t = record["timings_s"]
+    assert list(t)[: len(STAGES)] == list(STAGES) and list(t)[-2:] == ["prediction stage", "total"]
+    assert "start-up" not in t  # in-process: no start-up of its own
+    assert all(v >= 0 for v in t.values()) and t["model passes"] > 0 and t["imports"] >= 0
+    parts = ("part matching", "features", "model passes", "re-estimation", "refinement")
+    assert t["prediction stage"] == pytest.approx(sum(t[k] for k in parts), abs=1e-3)
+    assert t["total"] >= sum(t[k] for k in STAGES) - 1e-3
+    kept = [r for r in record["reestimation"] if r["points_a"] >= 32 and r["points_b"] >= 32]
+    assert len(record["model_passes_s"]) == 1 + len(kept) and len(record["reestimation"]) <= 2
+    assert sum(record["model_passes_s"]) == pytest.approx(t["model passes"], abs=1e-3)
+    assert record["threads"] == 1 and record["device"] == "cpu"
+    assert f"total {t['total']:.2f} s, 1 thread)" in capsys.readouterr().out
+    with pytest.raises(Exception, match="--threads 0: must be >= 1"):
+        from semcorr.predict import main as predict_main
+
+        predict_main(["--ckpt", "x", "--demo", "y", "--scene", "z", "--threads", "0"])
+
+
+@pytest.mark.slow
+def test_predict_from_the_command_line_needs_no_trainer_simulator_timm_or_open3d(trained, tmp_path):
+    """`semcorr predict` with the default part matcher (DINOv2 features) in a fresh process: it imports
+    none of Lightning, W&B, PyBullet, timm, open3d, roma or torch._dynamo (seconds of start-up each), and
+    reports its start-up."""
+    import subprocess
+    import sys
+
+    heavy = {"lightning", "pytorch_lightning", "wandb", "pybullet", "timm", "open3d", "roma", "torch._dynamo",
+             "torchvision", "optuna"}
+    cmd = [sys.executable, "-X", "importtime", "-m", "semcorr.cli", "predict", "--ckpt", str(trained / "model.ckpt"),
+           "--demo", str(trained / "demo"), "--scene", str(trained / "scene"), "--out", str(tmp_path)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    imported = {line.rsplit("|", 1)[-1].strip() for line in run.stderr.splitlines() if line.startswith("import time:")}
+    assert "torch" in imported and "semcorr.predict" in imported  # the listing is complete
+    assert sorted(imported & heavy) == []
+    assert "1 thread" in run.stdout or "threads)" in run.stdout  # the one line per scene, flushed before the exit
+    record = json.loads((tmp_path / "scene" / "prediction.json").read_text())
+    assert record["regions"]["source"].startswith("affcorrs") and record["timings_s"]["start-up"] > 0
+    assert list(record["timings_s"])[0] == "start-up"
+
+
+def test_spread_subset_is_even_deterministic_and_bounded():
+    from semcorr.errors import InputError
+    from semcorr.inference import spread_subset
+    from semcorr.types import ObjectCloud
+
+    n = 1000
+    cloud = ObjectCloud(np.arange(n * 3, dtype=np.float32).reshape(n, 3), np.stack([np.arange(n)] * 2, 1),
+                        np.arange(n, dtype=np.float32)[:, None])
+    sub = spread_subset(cloud, 256)
+    assert len(sub) == 256 and sub.pixels[0, 0] == 0 and sub.pixels[-1, 0] == n - 1
+    assert np.ptp(np.diff(sub.pixels[:, 0])) <= 1  # evenly spaced
+    np.testing.assert_array_equal(sub.features[:, 0], sub.pixels[:, 0])  # arrays stay aligned
+    np.testing.assert_array_equal(spread_subset(cloud, 256).points, sub.points)
+    assert spread_subset(cloud, 5000) is cloud
+    with pytest.raises(InputError, match="max_points must be >= 1"):
+        spread_subset(cloud, 0)
+
+
+@pytest.mark.slow
+def test_predict_max_points_bounds_what_the_model_sees(trained):
+    out = trained / "few"
+    rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+               str(trained / "scene"), "--out", str(out), "--part-matcher", "nearest_neighbor", "--max-points", "40",
+               "--reestimate", "0"])
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    assert record["model_points"] == {"manipulator": 40, "manipulandum": 40}
+    assert record["roi_points"]["manipulator"] > 40  # the regions themselves are whole
+    assert main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+                 str(trained / "scene"), "--out", str(out), "--max-points", "0"]) == 2
+
+
+@pytest.mark.slow
+def test_predict_device_flag_is_checked_before_the_model_loads(trained, capsys):
+    args = ["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+            str(trained / "scene"), "--out", str(trained / "dev"), "--part-matcher", "nearest_neighbor"]
+    assert main([*args, "--device", "bogus"]) == 2
+    assert "--device bogus" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main([*args, "--device", "cuda"]) == 2
+        assert "no CUDA GPU is visible" in capsys.readouterr().err
+    assert not (trained / "dev").exists()
+    assert main([*args, "--device", "cpu", "--reestimate", "0"]) == 0
+    assert json.loads((trained / "dev" / "scene" / "prediction.json").read_text())["device"] == "cpu"

@@ -286,3 +286,24 @@ def test_sim_pour_scene_observed_clouds(tmp_path):
         res = refine_pose(T_pred, a, b)
         assert res.applied and res.converged and sdf(res.T_refined) >= -RefineSettings().tolerance
         assert np.linalg.norm(res.correction) < 0.06
+
+
+def test_estimated_normals_agree_with_open3d_and_face_the_camera():
+    """PCA normals of the radius/k-NN neighbourhood, oriented to the camera: open3d's hybrid estimate."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(1)
+    theta, h = rng.uniform(0, np.pi, 2000), rng.uniform(-0.05, 0.05, 2000)  # the camera-facing half of a cylinder
+    pts = np.stack([0.04 * np.cos(theta), h, 0.6 - 0.04 * np.sin(theta)], axis=1)
+    settings = RefineSettings()
+    normals = estimate_normals(pts, settings)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=settings.normal_radius,
+                                                              max_nn=settings.normal_max_nn))
+    pcd.orient_normals_towards_camera_location(np.zeros(3))
+    agree = (normals * np.asarray(pcd.normals)).sum(axis=1)
+    assert agree.min() > 0.999
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-9)
+    assert ((normals * -pts).sum(axis=1) > 0).all()  # towards the camera at the origin
+    lonely = estimate_normals(np.array([[0.0, 0.0, 0.5], [1.0, 0.0, 0.5], [0.0, 1.0, 0.5]]), settings)
+    np.testing.assert_allclose(lonely[0], [0.0, 0.0, -1.0], atol=1e-9)  # no neighbours: towards the camera

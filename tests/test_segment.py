@@ -67,6 +67,29 @@ def test_table_up_matches_the_simulated_world_up(scenes):
         assert np.degrees(np.arccos(np.clip(up @ truth, -1, 1))) < 1.0
 
 
+def test_fit_table_plane_finds_the_dominant_plane_among_clutter_as_open3d_does():
+    """RANSAC in NumPy: a noisy table with boxes and stray points on it gives the table (within 0.2° of the
+    truth and of open3d's segment_plane); the same seed gives the same plane."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(4)
+    n_true = np.array([0.1, -0.8, -0.6]) / np.linalg.norm([0.1, -0.8, -0.6])
+    basis = np.linalg.svd(n_true[None])[2][1:]  # two directions in the plane
+    table = rng.uniform(-0.4, 0.4, (40_000, 2)) @ basis + 0.9 * -n_true + rng.normal(0, 0.001, (40_000, 1)) * n_true
+    clutter = rng.uniform(-0.2, 0.2, (15_000, 3)) + 0.8 * -n_true
+    points = np.concatenate([table, clutter])
+    settings = SegmentSettings()
+    plane = fit_table_plane(points, settings)
+    assert np.degrees(np.arccos(min(1.0, abs(plane[:3] @ n_true)))) < 0.2 and plane[3] > 0
+    assert plane[:3] @ n_true > 0 and np.isclose(plane[3], 0.9, atol=2e-3)  # camera (origin) on the + side
+    np.testing.assert_array_equal(plane, fit_table_plane(points, settings))
+    o3d.utility.random.seed(0)
+    ref, _ = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).segment_plane(
+        settings.plane_distance, settings.ransac_n, settings.ransac_iterations)
+    ref = np.asarray(ref) / np.linalg.norm(np.asarray(ref)[:3])
+    assert np.degrees(np.arccos(min(1.0, abs(plane[:3] @ ref[:3])))) < 0.2
+
+
 def test_table_up_rejects_a_plane_above_the_objects():
     from semcorr.perception.segment import table_up
 

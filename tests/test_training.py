@@ -447,3 +447,82 @@ def test_run_checkpoint_keeps_last_ckpt_every_n_steps_and_at_the_end(tmp_path):
     assert torch.load(last, weights_only=True)["global_step"] == 7  # and at the end
     assert sorted(p.name for p in last.parent.iterdir()) == ["last.ckpt"]  # no temporary file left
     assert trainer.checkpoint_callback.last_model_path == str(last)
+
+
+# ---------------------------------------------------------------------------- prediction without Lightning
+def test_the_predictor_takes_the_module_init_arguments_and_predicts_the_same(tmp_path):
+    """``load_predictor`` (no Lightning) rebuilds the model a checkpoint holds with the same predictions as
+    ``load_module``, and its init signature is ``CrossPoseModule``'s (so every checkpoint fits both)."""
+    import inspect
+
+    from semcorr.model.checkpoint import load_module, load_predictor
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.model.predictor import CrossPosePredictor
+
+    assert inspect.signature(CrossPosePredictor.__init__) == inspect.signature(CrossPoseModule.__init__)
+    torch.manual_seed(0)
+    dm = CrossPoseDataModule(synthetic_pairs=1, synthetic_feature_dim=6, num_points=32, batch_size=2, steps=3, val_transforms=2)
+    module = CrossPoseModule(model_kwargs={"emb_dim": 32, "ff_dim": 64}, feature_dim=dm.feature_dim, lr=1e-3,
+                             yaw_frame="none", length_scale=0.2)
+    trainer = _trainer(tmp_path, max_steps=3, limit_val_batches=1, num_sanity_val_steps=0)
+    trainer.fit(module, dm)
+    ckpt = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(ckpt)
+    lit, plain = load_module(ckpt), load_predictor(ckpt)
+    assert isinstance(plain, CrossPosePredictor) and not isinstance(plain, CrossPoseModule)
+    assert plain.hparams.length_scale == 0.2 and plain.hparams["feature_dim"] == dm.feature_dim
+    assert not any(p.requires_grad for p in plain.parameters()) and not plain.training
+    pair = dm.all_pairs()[0]
+    args = (pair.points_a, pair.feats_a, pair.points_b, pair.feats_b)
+    for yaws in (1, 4):
+        np.testing.assert_allclose(plain.predict_transform(*args, yaws=yaws), lit.predict_transform(*args, yaws=yaws),
+                                   atol=1e-6)
+    with torch.no_grad():  # not vacuous: other weights predict otherwise
+        for p in plain.model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    assert np.abs(plain.predict_transform(*args) - lit.predict_transform(*args)).max() > 1e-5
+
+
+@pytest.mark.parametrize("model_name", ["semcorr", "taxpose"])
+def test_batched_test_time_yaws_equal_one_pass_per_yaw(model_name):
+    """The K turned copies through the model as one batch (the default), in chunks, or one forward pass
+    each: the same merged transform to float rounding."""
+    import semcorr.model.predictor as predictor_module
+    from semcorr.model.predictor import CrossPosePredictor
+    from semcorr.registry import create_model
+
+    torch.manual_seed(1)
+    small = create_model(model_name, feature_dim=4).contract_test_kwargs()
+    small.pop("feature_dim")
+    model = CrossPosePredictor(model=model_name, model_kwargs=small, feature_dim=4).eval()
+    with torch.no_grad():  # give the (zero-initialised) residual heads a say: every part of the model counts
+        for p in model.model.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    g = torch.Generator().manual_seed(2)
+    pa = torch.randn(2, 48, 3, generator=g) * 0.04 + torch.tensor([0.15, 0.0, 0.0])
+    pb = torch.randn(2, 40, 3, generator=g) * 0.05
+    fa, fb = torch.randn(2, 48, 4, generator=g), torch.randn(2, 40, 4, generator=g)
+    loop = model.predict_transform(pa, fa, pb, fb, yaws=8, batch_yaws=False)
+    batched = model.predict_transform(pa, fa, pb, fb, yaws=8)
+    # the reference, written out: each turned copy alone through the model, turned back, merged
+    from semcorr.geometry import consensus_transform, yaw_transforms
+
+    with torch.no_grad():
+        pa_n, pb_n, frame = model._normalise(pa, pb, model._up(None, 2))
+        estimates = []
+        for Y in yaw_transforms(8, torch.float64):
+            R = Y[:3, :3].float()
+            T_turned = model.model(pa_n @ R.T, fa, pb_n @ R.T, fb).T_pred.double()
+            estimates.append(Y.T @ T_turned @ Y)
+        reference = model._to_metric_T(consensus_transform(pa_n.double(), torch.stack(estimates)),
+                                       (frame[0].double(), frame[1].double()))
+    tol = 1e-5 if model_name == "semcorr" else 1e-3  # DGCNN's k-NN may flip near-ties between batch layouts
+    torch.testing.assert_close(loop, reference, atol=tol, rtol=0)
+    torch.testing.assert_close(batched, reference, atol=tol, rtol=0)
+    old = predictor_module.YAW_BATCH_ELEMENTS
+    try:
+        predictor_module.YAW_BATCH_ELEMENTS = 3 * 2 * 48 * 40  # chunks of 3 copies: 3 + 3 + 2
+        torch.testing.assert_close(model.predict_transform(pa, fa, pb, fb, yaws=8), reference, atol=tol, rtol=0)
+    finally:
+        predictor_module.YAW_BATCH_ELEMENTS = old
+    assert (model.predict_transform(pa, fa, pb, fb, yaws=1) - loop).abs().max() > 1e-4  # the yaws matter

@@ -167,7 +167,9 @@ class BenchConfig:
     #: Mug-Pour: the side of the target the demonstrations (and the test oracle) pour from
     #: (``semcorr.sim.DemoConfig.pour_approach``)
     pour_approach: str = DEFAULT_POUR_APPROACH
-    jobs: int = 1  # runs trained in parallel processes (each gets cpu_count // jobs threads)
+    jobs: int = 1  # runs trained in parallel processes (each gets available cores // jobs threads)
+    #: the model sees at most this many points per test region (``semcorr predict --max-points``); None = all
+    max_points: int | None = None
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
     #: generalise across views apart from a failure to transfer to new objects; or the path of a JSON file of
@@ -220,6 +222,7 @@ class BenchConfig:
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
             **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
+            **({"max_points": self.max_points} if self.max_points is not None else {}),  # likewise
             **({"test_objects": ({"file": self.test_objects, "sha256": self.user_objects_sha256}
                                  if self.user_objects else self.test_objects)}
                if self.test_objects != "novel" else {}),
@@ -545,7 +548,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b),
-                                              up=ws.up(j), yaws=cfg.yaws)
+                                              up=ws.up(j), yaws=cfg.yaws, max_points=cfg.max_points)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
@@ -818,6 +821,10 @@ def _test_objects_text(cfg: BenchConfig) -> str:
             " novel test family.")
 
 
+def _max_points_text(cfg: BenchConfig) -> str:
+    return f"; at most {cfg.max_points} model points per test region" if cfg.max_points is not None else ""
+
+
 def _scale_text(cfg: BenchConfig) -> str:
     """The training-time scale augmentation in words (empty when off)."""
     a = cfg.profile.scale_augment
@@ -851,7 +858,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_max_points_text(cfg)}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -1032,7 +1039,9 @@ def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str,
     import torch
     from rich.progress import Progress
 
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // cfg.jobs))
+    from semcorr.timing import available_cores
+
+    torch.set_num_threads(max(1, available_cores() // cfg.jobs))
     with Progress(disable=True) as quiet:
         return _run_and_save(Workspace(cfg, out), method, shots, seed, quiet, previous)
 
@@ -1177,7 +1186,7 @@ def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
-        "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
+        "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "max_points": cfg.max_points, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "d_thres": cfg.d_thres, "yaw_frame": cfg.profile.yaw_frame, "training": cfg.training_settings(),
         "n_test_pairs": len(cfg.test_indices()), **({"rack": rack} if (rack := cfg.rack_key()) else {}),
@@ -1280,7 +1289,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                              "geometry; format in docs/data-format.md), every ordered pair of them for Mug-Pour, "
                              "each on the rack for Mug-Rack")
     parser.add_argument("--jobs", type=int, default=1,
-                        help="runs trained in parallel processes, each with cpu_count/jobs threads (default 1)")
+                        help="runs trained in parallel processes, each with (available cores)/jobs threads (default 1)")
+    parser.add_argument("--max-points", type=int, default=None, metavar="N",
+                        help="the models see at most N points per test region (evenly spaced), as `semcorr predict "
+                             "--max-points`; a test-time setting: trained checkpoints are reused (default: all)")
     parser.add_argument("--config", default=None, metavar="FILE.yaml",
                         help="settings in `semcorr fit` config keys, e.g. the best.yaml of `semcorr sweep` "
                              "(data.roi_kwargs.d_thres, model.lr, model.lambda_disp/corr/cons, data.view_augment, "
@@ -1293,6 +1305,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         ns.shots = [1] if ns.quick else [1, 2, 5]
     if ns.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {ns.jobs}")
+    if ns.max_points is not None and ns.max_points < 1:
+        raise InputError(f"--max-points must be >= 1, got {ns.max_points}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
@@ -1347,7 +1361,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     cfg = BenchConfig(task=task, setting=ns.setting, shots=sorted(set(ns.shots)), seeds=ns.seeds,
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
-                      novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
+                      novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects,
+                      max_points=ns.max_points, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
     return cfg, Path(ns.out)
 
 

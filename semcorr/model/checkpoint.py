@@ -17,22 +17,27 @@ a file from elsewhere cannot run code when it is loaded.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import io
 import os
 import pickle
 from pathlib import Path
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from semcorr.errors import CheckpointError, SemcorrError
 
 if TYPE_CHECKING:
     from semcorr.model.module import CrossPoseModule
+    from semcorr.model.predictor import CrossPosePredictor
 
 #: what a user can do about an unusable checkpoint
 FIX = "give the model.ckpt or last.ckpt of a `semcorr fit` run, or retrain"
 #: keys LightningCLI adds to the hyper-parameters next to the module's own init arguments
 _CLI_KEYS = frozenset({"_instantiator", "_class_path"})
+#: the class whose checkpoints semcorr reads (named in the errors, whichever class is built from them)
+MODULE_CLASS = "CrossPoseModule"
 
 
 def _fail(path: Path, what: str, fix: str = FIX) -> CheckpointError:
@@ -49,22 +54,52 @@ def read_checkpoint(path: str | os.PathLike[str], map_location: Any = "cpu") -> 
 
 def load_module(path: str | os.PathLike[str], map_location: Any = "cpu") -> CrossPoseModule:
     """The :class:`~semcorr.model.module.CrossPoseModule` saved in ``path`` (by ``semcorr fit``,
-    ``semcorr demo`` or ``Trainer.save_checkpoint``), on ``map_location``, in eval mode.
+    ``semcorr demo`` or ``Trainer.save_checkpoint``), on ``map_location``, in eval mode: the Lightning
+    module, to train on or test. To predict, :func:`load_predictor` is lighter.
 
     Raises :class:`~semcorr.errors.CheckpointError` (one line: the file, what is wrong, how to fix it) for
     a file that is missing, empty, truncated, not a PyTorch file, not a Lightning checkpoint, has no
     hyper-parameters, belongs to another model class, or holds weights that do not fit or are not finite.
     """
     from semcorr.model.module import CrossPoseModule
-    from semcorr.registry import PluginError
 
     path = Path(path)
     data = _read_bytes(path)
     ckpt = _check_dict(path, _unpickle(path, data, map_location))
     _check_model_class(path, ckpt, CrossPoseModule)
     _check_finite(path, ckpt["state_dict"])
-    try:
+    with _build_errors(path):
         module = CrossPoseModule.load_from_checkpoint(io.BytesIO(data), map_location=map_location)
+    module.eval()
+    return module
+
+
+def load_predictor(path: str | os.PathLike[str], map_location: Any = "cpu") -> CrossPosePredictor:
+    """The trained model in ``path`` as a :class:`~semcorr.model.predictor.CrossPosePredictor` (the same
+    hyper-parameters, weights and ``predict_transform`` as :func:`load_module`'s module, without Lightning
+    or its imports), on ``map_location``, in eval mode, gradients off. The same checks and errors as
+    :func:`load_module`."""
+    from semcorr.model.predictor import CrossPosePredictor
+
+    path = Path(path)
+    ckpt = read_checkpoint(path, map_location)
+    _check_model_class(path, ckpt, CrossPosePredictor)
+    _check_finite(path, ckpt["state_dict"])
+    hp = {k: v for k, v in ckpt["hyper_parameters"].items() if k not in _CLI_KEYS}
+    with _build_errors(path):
+        predictor = CrossPosePredictor(**hp)
+        predictor.load_state_dict(ckpt["state_dict"], strict=True)
+    predictor.to(map_location).eval().requires_grad_(False)
+    return predictor
+
+
+@contextlib.contextmanager
+def _build_errors(path: Path) -> Iterator[None]:
+    """Turn the ways a checked checkpoint can still fail to build its model into :class:`CheckpointError`."""
+    from semcorr.registry import PluginError
+
+    try:
+        yield
     except PluginError as exc:  # e.g. the model plugin it names is not installed
         raise _fail(path, f"cannot rebuild its model: {str(exc).rstrip('.')}",
                     "install the plugin it was trained with, or retrain") from exc
@@ -74,8 +109,6 @@ def load_module(path: str | os.PathLike[str], map_location: Any = "cpu") -> Cros
     except (SemcorrError, TypeError, ValueError, KeyError) as exc:  # the init refused the saved hyper-parameters
         what = str(exc) if isinstance(exc, SemcorrError) else f"{type(exc).__name__}: {exc}"
         raise _fail(path, f"its hyper-parameters do not build a CrossPoseModule ({what.rstrip('.')})") from exc
-    module.eval()
-    return module
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -154,19 +187,22 @@ def _is_tensor_dict(d: dict) -> bool:
 
 
 def _check_model_class(path: Path, ckpt: dict[str, Any], cls: type) -> None:
+    """``ckpt`` was written by a :data:`MODULE_CLASS`: no foreign class path, no hyper-parameter that is not an
+    init argument of ``cls`` (that class or :class:`~semcorr.model.predictor.CrossPosePredictor`, whose
+    arguments are the same), only ``model.*`` weights."""
     hp = ckpt["hyper_parameters"]
     known = set(inspect.signature(cls.__init__).parameters) - {"self"}
     class_path = hp.get("_class_path")
-    if isinstance(class_path, str) and class_path.rsplit(".", 1)[-1] != cls.__name__:
-        raise _fail(path, f"written by another model class ({class_path}), not {cls.__name__}")
+    if isinstance(class_path, str) and class_path.rsplit(".", 1)[-1] != MODULE_CLASS:
+        raise _fail(path, f"written by another model class ({class_path}), not {MODULE_CLASS}")
     unknown = sorted(str(k) for k in hp if k not in known and k not in _CLI_KEYS)
     if unknown:
         shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
-        raise _fail(path, f"written by another model class: its hyper-parameters {shown} are not {cls.__name__}'s")
+        raise _fail(path, f"written by another model class: its hyper-parameters {shown} are not {MODULE_CLASS}'s")
     foreign = sorted(k for k in ckpt["state_dict"] if not str(k).startswith("model."))
     if foreign or not ckpt["state_dict"]:
         what = f"weights {', '.join(map(str, foreign[:3]))} are not" if foreign else "no weights are"
-        raise _fail(path, f"written by another model class: {what} those of a {cls.__name__} (model.*)")
+        raise _fail(path, f"written by another model class: {what} those of a {MODULE_CLASS} (model.*)")
 
 
 def _check_finite(path: Path, state_dict: dict[str, Any]) -> None:
@@ -178,4 +214,4 @@ def _check_finite(path: Path, state_dict: dict[str, Any]) -> None:
                         "retrain (e.g. with a lower learning rate), or use an earlier checkpoint of the run")
 
 
-__all__ = ["FIX", "check_file", "load_module", "read_checkpoint"]
+__all__ = ["FIX", "check_file", "load_module", "load_predictor", "read_checkpoint"]

@@ -92,18 +92,24 @@ def pixels_to_mask(pixels: np.ndarray, shape: tuple[int, int], dilation: int = 0
 
 
 def statistical_outlier_index(points: np.ndarray, nb_neighbors: int = 20, std_ratio: float = 2.0) -> np.ndarray:
-    """Indices (K,) int64, ascending, of the points (N, 3) kept by open3d's statistical outlier removal
-    (a point is dropped when its mean distance to its ``nb_neighbors`` neighbours exceeds the global mean
-    by more than ``std_ratio`` standard deviations)."""
-    import open3d as o3d
+    """Indices (K,) int64, ascending, of the points (N, 3) kept by statistical outlier removal, the rule of
+    open3d's ``remove_statistical_outlier``: a point's score is its mean distance to its ``nb_neighbors``
+    nearest points (itself included, at distance 0); a point is kept when its score is positive and below
+    the mean score plus ``std_ratio`` sample standard deviations. A k-d tree (SciPy), no open3d import."""
+    from scipy.spatial import cKDTree
 
-    points = np.asarray(points)
+    points = np.asarray(points, dtype=np.float64)
     n = points.shape[0]
     if n <= nb_neighbors:
         return np.arange(n, dtype=np.int64)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    _, index = pcd.remove_statistical_outlier(nb_neighbors=int(nb_neighbors), std_ratio=float(std_ratio))
-    return np.sort(np.asarray(index, dtype=np.int64))
+    dist, _ = cKDTree(points).query(points, k=int(nb_neighbors))
+    score = dist.mean(axis=1)
+    valid = score > 0
+    if valid.sum() < 2:
+        return np.flatnonzero(valid).astype(np.int64)
+    mean = score[valid].mean()
+    std = np.sqrt(((score[valid] - mean) ** 2).sum() / (valid.sum() - 1))
+    return np.flatnonzero(valid & (score < mean + std_ratio * std)).astype(np.int64)
 
 
 def object_cloud(

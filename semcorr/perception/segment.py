@@ -1,7 +1,7 @@
 """Unsupervised object masks for a novel RGB-D scene and manipulator / manipulandum role assignment.
 
 :func:`plane_cluster` back-projects every valid depth pixel (camera frame, metres), fits the dominant plane
-(the table) with open3d RANSAC, keeps the points on the camera side of it by more than
+(the table) by RANSAC, keeps the points on the camera side of it by more than
 ``SegmentSettings.plane_distance`` and clusters those with open3d DBSCAN. Clusters within the size limits
 become (H, W) bool masks, largest first.
 
@@ -58,12 +58,22 @@ class SegmentSettings:
                 raise ValueError(f"SegmentSettings.{name} must be >= 1, got {getattr(self, name)}")
 
 
+#: RANSAC scores its hypotheses on this many random points, then rescores its :data:`RANSAC_FINALISTS` best
+#: on all of them
+RANSAC_SCORE_POINTS = 4096
+RANSAC_FINALISTS = 8
+
+
 def fit_table_plane(points: np.ndarray, settings: SegmentSettings = SegmentSettings()) -> np.ndarray:
     """(4,) plane ``(a, b, c, d)`` with unit normal ``(a, b, c)``, ``a x + b y + c z + d = 0``, fitted by
     RANSAC to (N, 3) camera-frame points (metres) and oriented so the camera (origin) is on the positive
-    side (``d > 0``): the signed distance ``points @ n + d`` is the height above the table."""
-    import open3d as o3d
+    side (``d > 0``): the signed distance ``points @ n + d`` is the height above the table.
 
+    RANSAC (seeded by ``settings.seed``): ``ransac_iterations`` planes through ``ransac_n`` random points
+    each (the least-squares plane of those points), scored by their points within ``plane_distance`` (on
+    :data:`RANSAC_SCORE_POINTS` random points, then the :data:`RANSAC_FINALISTS` best on all); the answer is
+    the least-squares plane of the winner's inliers. NumPy only (no
+    open3d import on the prediction path)."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) < settings.ransac_n:
         raise ValueError(f"fit_table_plane: need (N, 3) points with N >= {settings.ransac_n}, got {points.shape}; "
@@ -71,13 +81,36 @@ def fit_table_plane(points: np.ndarray, settings: SegmentSettings = SegmentSetti
     rng = np.random.default_rng(settings.seed)
     if len(points) > settings.plane_max_points:
         points = points[rng.choice(len(points), settings.plane_max_points, replace=False)]
-    o3d.utility.random.seed(int(settings.seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    plane, _ = pcd.segment_plane(float(settings.plane_distance), int(settings.ransac_n),
-                                 int(settings.ransac_iterations))
-    plane = np.asarray(plane, dtype=np.float64)
-    plane /= max(np.linalg.norm(plane[:3]), 1e-12)
+    n_iter, k = int(settings.ransac_iterations), int(settings.ransac_n)
+    samples = np.stack([rng.choice(len(points), k, replace=False) for _ in range(n_iter)])  # (I, k)
+    normals, offsets = _lsq_planes(points[samples])  # (I, 3), (I,)
+    # score every hypothesis on a random subset, then the few best on all points: the same winner for a
+    # dominant plane at a fraction of the distance computations
+    subset = points[rng.choice(len(points), min(len(points), RANSAC_SCORE_POINTS), replace=False)]
+    counts = (np.abs(subset @ normals.T + offsets) <= settings.plane_distance).sum(axis=0)  # (I,)
+    finalists = np.argsort(-counts, kind="stable")[:RANSAC_FINALISTS]
+    full = (np.abs(points @ normals[finalists].T + offsets[finalists]) <= settings.plane_distance).sum(axis=0)
+    best = int(finalists[int(np.argmax(full))])
+    inliers = points[np.abs(points @ normals[best] + offsets[best]) <= settings.plane_distance]
+    if len(inliers) >= 3:
+        normal, offset = _lsq_planes(inliers[None])
+        plane = np.concatenate([normal[0], offset])
+    else:  # pragma: no cover - the best sample's own points are inliers
+        plane = np.concatenate([normals[best], offsets[best:best + 1]])
     return plane if plane[3] >= 0 else -plane
+
+
+def _lsq_planes(groups: np.ndarray, eps: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares planes of point groups (G, K, 3), K ≥ 3: unit normals (G, 3) (the direction of least
+    spread) and offsets (G,), ``n · p + d = 0``. A degenerate group (collinear points) gets some unit normal
+    through its points."""
+    centre = groups.mean(axis=1)  # (G, 3)
+    centred = groups - centre[:, None]
+    cov = np.einsum("gki,gkj->gij", centred, centred)
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
+    normal = vecs[..., 0]
+    normal = normal / np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), eps)
+    return normal, -(normal * centre).sum(axis=-1)
 
 
 def table_up(frame: RGBDFrame, intrinsics: Intrinsics, exclude: Sequence[np.ndarray | None] = (),

@@ -231,6 +231,10 @@ class PreparedPair:
     novel_mask: np.ndarray | None  # (H, W) bool or None
 
 
+#: demonstration crops whose descriptors a matcher keeps (both objects of a few demonstrations)
+DEMO_FEATURES_KEPT = 8
+
+
 class BackboneMatcherBase(PartMatcher):
     """Backbone handling, input validation and cropping shared by the part matchers in this package."""
 
@@ -250,6 +254,22 @@ class BackboneMatcherBase(PartMatcher):
                              f"({self.backbone.patch_size} pixels)")
         self.input_size = input_size
         self.margin = float(margin)
+        self._demo_features: dict[tuple, torch.Tensor] = {}  # the demo's crop descriptors, by content
+
+    def demo_features(self, image: np.ndarray, crop: SquareCrop) -> torch.Tensor:
+        """:func:`crop_features` of the demonstration image, remembered by its content and crop: every novel
+        scene matched against one demonstration reuses them (half the backbone passes of a match). The last
+        :data:`DEMO_FEATURES_KEPT` entries are kept."""
+        import hashlib
+
+        key = (hashlib.sha1(np.ascontiguousarray(image).data).hexdigest(), image.shape, crop)
+        feats = self._demo_features.pop(key, None)
+        if feats is None:
+            feats = crop_features(self.backbone, image, crop)
+        self._demo_features[key] = feats  # most recent last
+        while len(self._demo_features) > DEMO_FEATURES_KEPT:
+            self._demo_features.pop(next(iter(self._demo_features)))
+        return feats
 
     def check_instance(self) -> list[str]:
         if not isinstance(getattr(self, "backbone", None), Backbone):
@@ -284,7 +304,7 @@ class BackboneMatcherBase(PartMatcher):
             fg = select(cell_fractions(novel_obj, novel_crop, p, s))
         else:
             fg = np.ones(self.backbone.grid_size(self.input_size, self.input_size), bool)
-        return PreparedPair(crop_features(self.backbone, demo_image, demo_crop),
+        return PreparedPair(self.demo_features(demo_image, demo_crop),
                             crop_features(self.backbone, novel_image, novel_crop),
                             part, rest, bg, fg, novel_crop, novel_obj)
 
