@@ -43,3 +43,21 @@ def _umask() -> int:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def check_output_dir(path: str | os.PathLike, flag: str, what: str = "a folder") -> None:
+    """Raise :class:`~semcorr.errors.InputError` (naming ``flag``) unless ``path`` is, or can become, a
+    folder: neither it nor any existing parent is a file, and the nearest existing folder is writable.
+    ``what``: how the message names the folder wanted (e.g. "a folder for the predictions")."""
+    from semcorr.errors import InputError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{flag} {path}: exists and is a file, not a folder; give {what} (it is created when missing)")
+    parent = path
+    while not parent.exists() and parent.parent != parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{flag} {path}: {parent} is a file, so the folder cannot be created; give another folder")
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: cannot write into {parent} (permission denied)")

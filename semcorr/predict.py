@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,7 +42,10 @@ from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIM
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_prediction_flags,
                               first_regions, reestimate_rounds)
 from semcorr.errors import CheckpointError, InputError, SemcorrError
-from semcorr.paths import atomic_write_bytes, atomic_write_text
+from semcorr.paths import atomic_write_bytes, atomic_write_text, check_output_dir
+
+#: how the output-folder errors name the folder wanted
+PREDICTIONS_DIR = "a folder for the predictions"
 
 if TYPE_CHECKING:
     from semcorr.types import Scene
@@ -120,23 +122,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # ------------------------------------------------------------------------------ checks before any work
-def _check_out_dir(path: Path, flag: str) -> None:
-    """``path`` is, or can become, a folder: neither it nor any existing parent is a file, and the nearest
-    existing folder is writable."""
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{flag} {path}: exists and is a file, not a folder; give a folder for the predictions "
-                         "(it is created when missing)")
-    parent = path
-    while not parent.exists():
-        if parent.parent == parent:
-            break
-        parent = parent.parent
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{flag} {path}: {parent} is a file, so the folder cannot be created; give another folder")
-    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{flag} {path}: cannot write into {parent} (permission denied)")
-
-
 def _output_dirs(ns: argparse.Namespace) -> list[Path]:
     """The output folder of each scene, checked: ``--out/<scene name>`` (names must differ) or
     ``<scene>/predictions``."""
@@ -151,12 +136,12 @@ def _output_dirs(ns: argparse.Namespace) -> list[Path]:
         seen[name] = path
     if ns.out:
         out = Path(ns.out)
-        _check_out_dir(out, "--out")
+        check_output_dir(out, "--out", PREDICTIONS_DIR)
         dirs = [out / name for name in names]
     else:
         dirs = [Path(p) / "predictions" for p in ns.scene]
     for d in dirs:
-        _check_out_dir(d, "--out" if ns.out else "output folder")
+        check_output_dir(d, "--out" if ns.out else "output folder", PREDICTIONS_DIR)
     return dirs
 
 

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from semcorr.errors import InputError, SemcorrError
-from semcorr.paths import atomic_write_text
+from semcorr.paths import atomic_write_text, check_output_dir
 from semcorr.timing import available_cores
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -259,18 +259,6 @@ def _run(cmd: list[str], what: str, log: Path, env: dict[str, str] | None = None
     return seconds
 
 
-def _check_dir(path: Path, flag: str) -> None:
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{flag} {path}: exists and is a file, not a folder; give a folder (created when missing)")
-    parent = path
-    while not parent.exists() and parent.parent != parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        raise InputError(f"{flag} {path}: {parent} is a file, so the folder cannot be created; give another folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{flag} {path}: cannot write into {parent} (permission denied)")
-
-
 def fit_config() -> Path | None:
     """``configs/fit-cpu.yaml`` of the repository semcorr is installed from (None when it is not there)."""
     import semcorr
@@ -375,8 +363,8 @@ def _check_args(ns: argparse.Namespace) -> None:
         raise InputError(f"--max-points {ns.max_points}: must be an integer >= 1 (or leave it out for all points)")
     if not ns.load_limit_s > 0:
         raise InputError(f"--load-limit-s {ns.load_limit_s}: must be > 0 seconds")
-    _check_dir(Path(ns.out), "--out")
-    _check_dir(Path(ns.ckpt_dir) if ns.ckpt_dir else Path(ns.out) / "models", "--ckpt-dir")
+    check_output_dir(ns.out, "--out")
+    check_output_dir(Path(ns.ckpt_dir) if ns.ckpt_dir else Path(ns.out) / "models", "--ckpt-dir")
 
 
 def main(argv: list[str] | None = None) -> int:
