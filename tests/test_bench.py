@@ -225,6 +225,30 @@ def test_normals_is_a_setting_of_our_model_only(tmp_path):
     assert "normals_k" not in _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
 
 
+def test_feature_image_is_a_training_setting_of_the_feature_methods_only(tmp_path):
+    """``--feature-image shaded`` retrains the methods with features on the shaded_depth backbone around the
+    profile's (recorded in the checkpoint's hparams, so `semcorr predict` rebuilds it), leaves the geometry-only
+    methods and the part matcher's key alone (their records stay valid) and is named in the report."""
+    from semcorr.bench.mug import _feature_image_text, _parse
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    rgb, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "rgb"])
+    shaded, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "shaded"])
+    for method in METHODS:
+        assert plain.run_key(method) == rgb.run_key(method)
+    for method in ("semcorr-nosem", "taxpose", "semcorr-whole"):
+        assert shaded.run_key(method) == plain.run_key(method)
+    for method in ("semcorr", "semcorr-whole-sem"):
+        key = shaded.train_key(method)
+        assert key["backbone"] == "shaded_depth"
+        assert key["backbone_kwargs"] == {"backbone": plain.profile.backbone, "image": "shaded"}
+        assert {**key, "backbone": "x", "backbone_kwargs": "x"} == {**plain.train_key(method), "backbone": "x",
+                                                                    "backbone_kwargs": "x"}
+    assert _feature_image_text(plain) == "" and "shaded depth" in _feature_image_text(shaded)
+    with pytest.raises(SystemExit):
+        _parse("mug-pour", ["--out", str(tmp_path), "--feature-image", "depth"])
+
+
 def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
     """``--yaw-frame layout`` retrains every method (its training key changes), reaches the trained module and is
     named in the report; the default leaves every key as it was."""
@@ -618,3 +642,22 @@ def test_damaged_checkpoint_and_record_are_computed_again(tmp_path, capsys):
     assert "computing that run again" in err
     assert json.loads((out / "results.json").read_text())["runs"]["trained"] == 1
     assert json.loads(record_path.read_text())["config"]["yaws"] == 2
+
+
+def test_part_matcher_kwargs_reach_the_matcher_key_only_and_bad_ones_are_clear_errors(tmp_path, capsys):
+    """``--part-matcher-kwargs JSON`` is merged over the profile's matcher kwargs: the region methods' run key
+    changes (re-evaluated), their training key and the whole-object methods' keys do not."""
+    from semcorr.bench.mug import _parse
+
+    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    other, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--part-matcher-kwargs",
+                                   '{"mutual": false}'])
+    assert other.profile.part_matcher_kwargs == {**plain.profile.part_matcher_kwargs, "mutual": False}
+    assert other.run_key("semcorr") != plain.run_key("semcorr")
+    assert other.train_key("semcorr") == plain.train_key("semcorr")
+    assert other.run_key("semcorr-whole") == plain.run_key("semcorr-whole")
+    for bad, message in (("{mutual: 1}", "must be a JSON object"), ("[1]", "must be a JSON object"),
+                         ('{"mutal": false}', "takes no argument 'mutal'")):
+        code = main(["bench", "mug-pour", "--profile", "smoke", "--out", str(tmp_path), "--part-matcher-kwargs", bad])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and "Traceback" not in err, err

@@ -438,3 +438,39 @@ def test_predict_device_flag_is_checked_before_the_model_loads(trained, capsys):
     assert not (trained / "dev").exists()
     assert main([*args, "--device", "cpu", "--reestimate", "0"]) == 0
     assert json.loads((trained / "dev" / "scene" / "prediction.json").read_text())["device"] == "cpu"
+
+
+@pytest.mark.slow
+def test_fit_and_predict_with_the_shaded_depth_backbone(trained, tmp_path):
+    """`--plugin shaded_depth` trains on features of the shaded depth; the checkpoint records the wrapper and
+    its settings, and `semcorr predict` rebuilds it and shades the novel scene's depth (no colour reaches the
+    features: a repainted scene gives the same prediction)."""
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.perception.io import load_scene, save_scene
+
+    run = tmp_path / "run"
+    rc = main(["fit", "--config", str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"),
+               "--plugin", "shaded_depth", "--data.backbone_kwargs", "{backbone: tiny_test}",
+               "--data.demos", f"[{trained / 'demo'}]", "--data.steps", "2", "--data.num_points", "32",
+               "--data.batch_size", "2", "--data.val_transforms", "1", "--data.feature_cache_dir",
+               str(tmp_path / "features"), "--model.model_kwargs", "{emb_dim: 16, ff_dim: 16}",
+               "--trainer.logger", "false", "--trainer.enable_progress_bar", "false", "--run_dir", str(run)])
+    assert rc == 0
+    ckpt = next(run.rglob("*.ckpt"))
+    hp = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu").hparams
+    assert hp.backbone == "shaded_depth" and hp.backbone_kwargs == {"backbone": "tiny_test"}
+
+    scene = load_scene(trained / "scene")
+    repainted = tmp_path / "repainted"
+    scene.frame.color = 255 - scene.frame.color
+    save_scene(scene, repainted)
+    poses = []
+    for name, folder in (("plain", trained / "scene"), ("repainted", repainted)):
+        out = tmp_path / name
+        rc = main(["predict", "--ckpt", str(ckpt), "--demo", str(trained / "demo"), "--scene", str(folder),
+                   "--out", str(out), "--novel-roi", "whole", "--reestimate", "0", "--no-refine", "--yaws", "1"])
+        assert rc == 0
+        record = json.loads(next(out.rglob("prediction.json")).read_text())
+        assert record["backbone"] == "shaded_depth"
+        poses.append(np.array(record["T_goal_from_observed"]))
+    np.testing.assert_allclose(poses[0], poses[1], atol=1e-6)

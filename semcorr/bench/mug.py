@@ -96,6 +96,10 @@ class Profile:
 
     backbone: str = DEFAULT_BACKBONE
     backbone_kwargs: dict = field(default_factory=dict)
+    #: the image the feature methods' backbone runs on: "rgb" (the colour frame, the paper's), "shaded" (the
+    #: view's depth shaded, no texture: the shaded_depth backbone around ``backbone``) or "rgb+shaded" (both,
+    #: side by side). The part matcher keeps its own backbone.
+    feature_image: str = "rgb"
     part_matcher: str = "affcorrs"
     part_matcher_kwargs: dict = field(default_factory=dict)
     n_mugs: int = 5  # per family
@@ -125,6 +129,20 @@ class Profile:
         "taxpose": {"emb_dim": 128, "edge_widths": [32, 32, 64], "k": 10, "ff_dim": 256},
     })
 
+    def model_backbone(self) -> tuple[str, dict]:
+        """(registry name, kwargs) of the backbone whose features the feature methods get (``feature_image``)."""
+        if self.feature_image == "rgb":
+            return self.backbone, dict(self.backbone_kwargs)
+        return SHADED_BACKBONE, {"backbone": self.backbone, "image": self.feature_image,
+                                 **({"backbone_kwargs": dict(self.backbone_kwargs)} if self.backbone_kwargs else {})}
+
+
+#: the noise of demonstration i is drawn from seed DEPTH_NOISE_SEED + i, of test scene j from DEPTH_NOISE_SEED + 1000 + j
+DEPTH_NOISE_SEED = 7_000_000
+
+#: what --feature-image shaded|rgb+shaded wraps the profile's backbone in (a registry name)
+SHADED_BACKBONE = "shaded_depth"
+FEATURE_IMAGES = ("rgb", "shaded", "rgb+shaded")
 
 PROFILES: dict[str, Profile] = {
     "cpu": Profile(),
@@ -170,6 +188,9 @@ class BenchConfig:
     jobs: int = 1  # runs trained in parallel processes (each gets available cores // jobs threads)
     #: the model sees at most this many points per test region (``semcorr predict --max-points``); None = all
     max_points: int | None = None
+    #: depth-camera noise of every simulated view, demonstrations and test scenes (``semcorr.sim.depth_noise``):
+    #: standard deviation in metres at 1 m, growing with the square of the range; 0 = the renderer's exact depth
+    depth_noise: float = 0.0
     #: objects of the test scenes: ``"novel"`` = the test family (the benchmark); ``"training"`` = the
     #: training family's pairs in new scenes (seeds 1000 + j: new poses and views), which tells a failure to
     #: generalise across views apart from a failure to transfer to new objects; or the path of a JSON file of
@@ -236,8 +257,8 @@ class BenchConfig:
             "version": BENCH_VERSION,
             "task": self.task, "setting": self.setting, "method": method, "model": METHODS[method].model,
             "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
-            "backbone": p.backbone if METHODS[method].features else None,
-            "backbone_kwargs": p.backbone_kwargs if METHODS[method].features else None,
+            "backbone": p.model_backbone()[0] if METHODS[method].features else None,
+            "backbone_kwargs": p.model_backbone()[1] if METHODS[method].features else None,
             "whole_objects": METHODS[method].whole_objects,
             "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs,
@@ -247,6 +268,7 @@ class BenchConfig:
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
             **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
             **({"loss_weights": p.loss_weights} if p.loss_weights else {}),  # likewise
+            **({"depth_noise": self.depth_noise} if self.depth_noise else {}),  # likewise (the test scenes too)
         }
 
     def training_settings(self) -> dict[str, Any]:
@@ -405,7 +427,8 @@ class Workspace:
         from semcorr.registry import create_backbone
 
         p = self.cfg.profile
-        return self._get("backbone", lambda: create_backbone(p.backbone, **p.backbone_kwargs))
+        name, kwargs = p.model_backbone()
+        return self._get("backbone", lambda: create_backbone(name, **kwargs))
 
     def matcher(self):
         from semcorr.registry import create_part_matcher
@@ -416,8 +439,11 @@ class Workspace:
     def demo(self, i: int):
         from semcorr.sim import make_pour_demo, make_rack_demo
 
+        from semcorr.sim.depth_noise import with_depth_noise
+
         make = make_pour_demo if self.cfg.task == "mug-pour" else make_rack_demo
-        return self._get(("demo", i), lambda: make(*self.train_pool[i], seed=i, config=self.sim_config))
+        return self._get(("demo", i), lambda: with_depth_noise(
+            make(*self.train_pool[i], seed=i, config=self.sim_config), self.cfg.depth_noise, DEPTH_NOISE_SEED + i))
 
     def roi(self, i: int):
         """Region of interaction of training demo ``i`` with the backbone's features."""
@@ -434,7 +460,7 @@ class Workspace:
         def make():
             pair = training_pair(self.demo(i), self.roi(i), objects,
                                  self.backbone() if features else None,
-                                 {"source": self.demo(i).name, "backbone": self.cfg.profile.backbone},
+                                 {"source": self.demo(i).name, "backbone": self.cfg.profile.model_backbone()[0]},
                                  feature_cache_dir=self.feature_cache)
             if not features:
                 pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
@@ -447,8 +473,12 @@ class Workspace:
     def scene(self, j: int):
         from semcorr.sim import make_pour_scene, make_rack_scene
 
+        from semcorr.sim.depth_noise import with_depth_noise
+
         make = make_pour_scene if self.cfg.task == "mug-pour" else make_rack_scene
-        return self._get(("scene", j), lambda: make(*self.test_pool[j], seed=1000 + j, config=self.sim_config))
+        return self._get(("scene", j), lambda: with_depth_noise(
+            make(*self.test_pool[j], seed=1000 + j, config=self.sim_config), self.cfg.depth_noise,
+            DEPTH_NOISE_SEED + 1000 + j))
 
     def regions(self, demo_index: int, j: int, source: str):
         """RoI masks on test scene ``j`` from ``source`` (:meth:`BenchConfig.region_source`): the oracle's
@@ -518,7 +548,9 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     else:
         pairs = own_pairs()
         pair_names = [pair.meta["source"] for pair in pairs]
-        one = OneShotConfig(backbone=p.backbone if m.features else None, model_features=m.features, model=m.model,
+        one = OneShotConfig(backbone=p.model_backbone()[0] if m.features else None,
+                            backbone_kwargs=p.model_backbone()[1] if m.features else {},
+                            model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
                             model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
                             view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
@@ -845,6 +877,22 @@ def _d_thres_text(cfg: BenchConfig) -> str:
     return f", contact threshold: {100 * cfg.d_thres:g} cm (default {100 * DEFAULT_D_THRES:g} cm)"
 
 
+def _feature_image_text(cfg: BenchConfig) -> str:
+    """What the feature methods' backbone runs on, in words (empty for the colour image)."""
+    image = cfg.profile.feature_image
+    if image == "rgb":
+        return ""
+    what = "the shaded depth" if image == "shaded" else "the colour image and the shaded depth, side by side"
+    return f", feature methods' backbone on {what}"
+
+
+def _depth_noise_text(cfg: BenchConfig) -> str:
+    """The simulated depth noise in words (empty when off)."""
+    if not cfg.depth_noise:
+        return ""
+    return f", depth noise: {1000 * cfg.depth_noise:g} mm at 1 m (growing with the range squared)"
+
+
 def _normals_text(cfg: BenchConfig) -> str:
     """Our model's normal inputs in words (empty when off)."""
     k = cfg.profile.model_kwargs.get("semcorr", {}).get("normals_k", 0)
@@ -858,7 +906,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_max_points_text(cfg)}{_scale_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
@@ -1185,7 +1233,9 @@ def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     for seed, shots, method in jobs:
         results[method][str(shots)].append(records[(seed, shots, method)]["success"])
     summary = {
-        "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone, "profile": cfg.profile_name,
+        "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone,
+        **({"feature_image": cfg.profile.feature_image} if cfg.profile.feature_image != "rgb" else {}),
+        "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "yaws": cfg.yaws, "max_points": cfg.max_points, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
         "d_thres": cfg.d_thres, "yaw_frame": cfg.profile.yaw_frame, "training": cfg.training_settings(),
@@ -1205,6 +1255,29 @@ def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
     atomic_write_text(out / "results.json", json.dumps(summary, indent=2))
     write_report(cfg, out, summary)
     return summary
+
+
+def _matcher_kwargs(matcher: str, text: str) -> dict[str, Any]:
+    """``--part-matcher-kwargs``: a JSON object whose keys are keyword arguments of ``matcher``'s class
+    (:class:`InputError` naming the bad key and the valid ones otherwise)."""
+    import inspect
+
+    from semcorr.registry import PART_MATCHERS
+
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--part-matcher-kwargs must be a JSON object ({exc.msg} at character {exc.pos}); got "
+                         f"{text!r}") from None
+    if not isinstance(kwargs, dict):
+        raise InputError(f"--part-matcher-kwargs must be a JSON object such as '{{\"input_size\": 448}}', got {text!r}")
+    params = inspect.signature(PART_MATCHERS.load(matcher)).parameters
+    if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        unknown = [k for k in kwargs if k not in params]
+        if unknown:
+            raise InputError(f"--part-matcher-kwargs: {matcher} takes no argument {', '.join(map(repr, unknown))}; it "
+                             f"takes {', '.join(params)}")
+    return kwargs
 
 
 def _config_file(argv: list[str] | None):
@@ -1250,6 +1323,10 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
     parser.add_argument("--part-matcher", default=None, metavar="NAME",
                         help="part matcher of --novel-roi matcher (default: the profile's, affcorrs for cpu; "
                              "`semcorr plugins list --kind part_matchers`)")
+    parser.add_argument("--part-matcher-kwargs", default=None, metavar="JSON",
+                        help="keyword arguments of the part matcher as a JSON object, over the profile's, e.g. "
+                             "'{\"backbone\": \"shaded_depth\"}' (affcorrs on the shaded depth); a test-time setting "
+                             "of the region methods: their checkpoints are reused")
     parser.add_argument("--view-augment", type=float, default=None, metavar="P",
                         help="probability of the training-time view augmentation per object (default: the "
                              f"profile's, {DEFAULT_VIEW_AUGMENT} for cpu)")
@@ -1290,6 +1367,15 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                              "each on the rack for Mug-Rack")
     parser.add_argument("--jobs", type=int, default=1,
                         help="runs trained in parallel processes, each with (available cores)/jobs threads (default 1)")
+    parser.add_argument("--feature-image", choices=FEATURE_IMAGES, default=None,
+                        help="what the feature methods' backbone runs on (their features, not the part matcher's): rgb "
+                             "(the colour image, the paper's; default), shaded (the view's depth, smoothed, its normals "
+                             "lit from the camera, grey: no texture) or rgb+shaded (both, features side by side); a "
+                             "training setting of the methods with features")
+    parser.add_argument("--depth-noise", type=float, default=0.0, metavar="M",
+                        help="depth-camera noise on every simulated view (demonstrations and test scenes): standard "
+                             "deviation in metres at 1 m, growing with the range squared, e.g. 0.002 (default 0: the "
+                             "renderer's exact depth); a setting of every method's training and test")
     parser.add_argument("--max-points", type=int, default=None, metavar="N",
                         help="the models see at most N points per test region (evenly spaced), as `semcorr predict "
                              "--max-points`; a test-time setting: trained checkpoints are reused (default: all)")
@@ -1305,6 +1391,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         ns.shots = [1] if ns.quick else [1, 2, 5]
     if ns.jobs < 1:
         raise InputError(f"--jobs must be >= 1, got {ns.jobs}")
+    if not (np.isfinite(ns.depth_noise) and 0.0 <= ns.depth_noise <= 0.05):
+        raise InputError(f"--depth-noise must be metres at 1 m in [0, 0.05] (e.g. 0.002), got {ns.depth_noise}")
     if ns.max_points is not None and ns.max_points < 1:
         raise InputError(f"--max-points must be >= 1, got {ns.max_points}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
@@ -1332,6 +1420,9 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
             profile.part_matcher, profile.part_matcher_kwargs = PART_MATCHERS.canonical(ns.part_matcher), {}
         except PluginError as exc:
             raise InputError(f"--part-matcher: {exc}") from None
+    if ns.part_matcher_kwargs is not None:
+        profile.part_matcher_kwargs = {**profile.part_matcher_kwargs,
+                                       **_matcher_kwargs(profile.part_matcher, ns.part_matcher_kwargs)}
     if ns.view_augment is not None:
         if not 0.0 <= ns.view_augment <= 1.0:
             raise InputError(f"--view-augment must be a probability in [0, 1], got {ns.view_augment}")
@@ -1345,6 +1436,8 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
             ours["normals_k"] = ns.normals
     if ns.yaw_frame is not None:
         profile.yaw_frame = ns.yaw_frame
+    if ns.feature_image is not None:
+        profile.feature_image = ns.feature_image
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
             raise InputError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")
@@ -1362,7 +1455,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
                       novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects,
-                      max_points=ns.max_points, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
+                      max_points=ns.max_points, depth_noise=ns.depth_noise, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
     return cfg, Path(ns.out)
 
 

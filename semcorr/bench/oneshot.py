@@ -37,6 +37,8 @@ class OneShotConfig:
     """Settings of the one-shot demo. Lengths in metres."""
 
     backbone: str = DEFAULT_BACKBONE
+    #: the backbone's keyword arguments (recorded in the model's hparams with its name)
+    backbone_kwargs: dict = field(default_factory=dict)
     model: str = DEFAULT_MODEL
     roi_estimator: str = DEFAULT_ROI_ESTIMATOR
     d_thres: float = DEFAULT_D_THRES
@@ -191,7 +193,9 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
     data.add_pairs(pairs)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = CrossPoseModule(model=cfg.model, model_kwargs=cfg.model_kwargs, feature_dim=data.feature_dim, lr=cfg.lr,
-                             backbone=cfg.backbone if cfg.model_features else None, objects=cfg.objects,
+                             backbone=cfg.backbone if cfg.model_features else None,
+                             backbone_kwargs=dict(cfg.backbone_kwargs) if cfg.model_features and cfg.backbone_kwargs
+                             else None, objects=cfg.objects,
                              yaw_frame=cfg.yaw_frame, **cfg.loss_weights)
     from semcorr.wandb_run import PROJECT, wandb_dirs, wandb_logger_kwargs
 
@@ -247,7 +251,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     lap("simulate demo + novel scene", t0)
 
     t0 = time.perf_counter()
-    backbone = create_backbone(cfg.backbone) if cfg.model_features else None
+    backbone = create_backbone(cfg.backbone, **cfg.backbone_kwargs) if cfg.model_features else None
     roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(cfg.tracker))
     pair = training_pair(demo, roi, cfg.objects, backbone,

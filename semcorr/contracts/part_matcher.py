@@ -22,7 +22,8 @@ class PartMatcher(Contract, ABC):
     Matchers that work in 3-D set ``needs_depth = True`` and take two more keyword arguments,
     ``demo_depth`` and ``novel_depth`` (:class:`~semcorr.types.DepthView`: depth in metres, intrinsics and
     optionally the up direction of each image); callers pass them only to such matchers, so a 2-D matcher keeps
-    the five-argument signature. ``needs_object_masks = True``: the matcher refuses (``ValueError``) a call
+    the five-argument signature. A matcher may set ``needs_depth`` per instance, e.g. from a backbone that builds
+    its input from the depth (``shaded_depth``). ``needs_object_masks = True``: the matcher refuses (``ValueError``) a call
     without both object masks instead of working on the whole image.
     """
 

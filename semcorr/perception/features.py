@@ -225,13 +225,29 @@ def extract_features(
     masks: Sequence[np.ndarray] | None = None,
     settings: FeatureSettings | None = None,
     cache: FeatureCache | None = None,
+    depth: np.ndarray | None = None,
+    intrinsics: Any = None,
 ) -> FeatureMap:
-    """Run ``backbone`` on ``image`` (H, W, 3) uint8 RGB — cropped around ``masks`` and resized as
-    ``settings`` say — and return the :class:`FeatureMap` (from ``cache`` when it has it)."""
+    """Run ``backbone`` on ``image`` (H, W, 3) uint8 RGB — or on what its :meth:`~Backbone.input_image` makes of
+    it and of ``depth`` (H, W) metres and ``intrinsics`` (needed when ``backbone.needs_depth``) — cropped
+    around ``masks`` and resized as ``settings`` say, and return the :class:`FeatureMap` (from ``cache``
+    when it has it)."""
     settings = settings or FeatureSettings()
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {image.shape} {image.dtype}")
+    frame_hw = image.shape[:2]
+    if backbone.needs_depth:
+        if depth is None or intrinsics is None:
+            raise ValueError(f"backbone {backbone_name(backbone)} builds its input from the depth image: pass the "
+                             "frame's depth and intrinsics to extract_features")
+        image = backbone.input_image(image, np.asarray(depth), intrinsics)
+    else:
+        image = backbone.input_image(image)
+    channels = backbone.in_channels
+    if not isinstance(image, np.ndarray) or image.shape != (*frame_hw, channels) or image.dtype != np.uint8:
+        raise ValueError(f"backbone {backbone_name(backbone)}: input_image returned {image.shape} {image.dtype}; its "
+                         f"contract says (H, W, {channels}) uint8 for an (H, W) frame")
     box = crop_box(masks, image.shape[:2], settings)
     top, left, bottom, right = box
     hw = input_size((bottom - top, right - left), backbone, settings.image_size)
@@ -243,7 +259,7 @@ def extract_features(
 
     device = _module_device(backbone)
     x = torch.from_numpy(np.ascontiguousarray(image[top:bottom, left:right])).to(device)
-    x = x.permute(2, 0, 1)[None].float() / 255.0
+    x = x.permute(2, 0, 1)[None].float() / 255.0  # (1, in_channels, h, w)
     if tuple(x.shape[-2:]) != hw:
         x = F.interpolate(x, size=hw, mode="bilinear", align_corners=False, antialias=True).clamp(0, 1)
     was_training = backbone.training

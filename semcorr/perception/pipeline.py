@@ -55,11 +55,12 @@ def _cloud(frame: RGBDFrame, intr: Intrinsics, mask: np.ndarray | None, what: st
     return cloud
 
 
-def _features(frame: RGBDFrame, clouds: list[ObjectCloud], masks: list[np.ndarray], backbone: Backbone | None,
-              settings: FeatureSettings | None, cache: FeatureCache | None) -> list[ObjectCloud]:
+def _features(frame: RGBDFrame, intrinsics: Intrinsics, clouds: list[ObjectCloud], masks: list[np.ndarray],
+              backbone: Backbone | None, settings: FeatureSettings | None, cache: FeatureCache | None
+              ) -> list[ObjectCloud]:
     if backbone is None:
         return clouds
-    fmap = extract_features(frame.color, backbone, masks, settings, cache)
+    fmap = extract_features(frame.color, backbone, masks, settings, cache, depth=frame.depth, intrinsics=intrinsics)
     return [attach_features(c, fmap) for c in clouds]
 
 
@@ -79,8 +80,8 @@ def demo_clouds(
     a = _cloud(frame, demo.intrinsics, demo.mask_a, f"demo {demo.name!r} manipulator (mask_a)", opts)
     b = _cloud(frame, demo.intrinsics, demo.mask_b, f"demo {demo.name!r} manipulandum (mask_b)", opts)
     cache = _cache(feature_cache_dir) if backbone is not None else None
-    (a,) = _features(frame, [a], [demo.mask_a], backbone, feature_settings, cache)
-    (b,) = _features(frame, [b], [demo.mask_b], backbone, feature_settings, cache)
+    (a,) = _features(frame, demo.intrinsics, [a], [demo.mask_a], backbone, feature_settings, cache)
+    (b,) = _features(frame, demo.intrinsics, [b], [demo.mask_b], backbone, feature_settings, cache)
     return a, b
 
 
@@ -133,6 +134,6 @@ def cloud_from_scene(
     opts = cloud_options or CloudOptions()
     cloud = _cloud(scene.frame, scene.intrinsics, mask, f"scene {scene.name!r}", opts)
     cache = _cache(feature_cache_dir) if backbone is not None else None
-    (cloud,) = _features(scene.frame, [cloud], crop_masks or [np.asarray(mask, bool)], backbone,
+    (cloud,) = _features(scene.frame, scene.intrinsics, [cloud], crop_masks or [np.asarray(mask, bool)], backbone,
                          feature_settings, cache)
     return cloud

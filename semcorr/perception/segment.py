@@ -271,7 +271,8 @@ def backbone_features_fn(frame: RGBDFrame, intrinsics: Intrinsics, candidates: S
                              f"{np.shape(frame.depth)}")
 
     def features(mask: np.ndarray) -> np.ndarray:
-        fmap = extract_features(frame.color, backbone, [np.asarray(mask, bool)], feature_settings, cache)
+        fmap = extract_features(frame.color, backbone, [np.asarray(mask, bool)], feature_settings, cache,
+                                depth=frame.depth, intrinsics=intrinsics)
         _, pixels = backproject(frame.depth, intrinsics, mask, min_depth, max_depth)
         return fmap.sample(pixels)
 

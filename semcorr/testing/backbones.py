@@ -53,7 +53,7 @@ def check_backbone(
         generator = torch.Generator().manual_seed(0)
         device = _device_of(backbone)
         for H, W in _sizes(backbone):
-            images = torch.rand(2, 3, H, W, generator=generator).to(device)
+            images = torch.rand(2, backbone.in_channels, H, W, generator=generator).to(device)
             before = images.clone()
             with torch.no_grad():
                 feats = backbone(images)
@@ -82,12 +82,29 @@ def check_backbone(
             assert spread > 1e-4 * scale, f"{name}: features do not depend on the image"
         # runs under inference_mode too and needs no gradient-carrying input
         with torch.inference_mode():
-            out = backbone(torch.rand(1, 3, *_sizes(backbone)[0], generator=generator).to(device))
+            out = backbone(torch.rand(1, backbone.in_channels, *_sizes(backbone)[0], generator=generator).to(device))
         assert out.shape[1] == C, f"{name}: inference_mode output has {out.shape[1]} channels, expected {C}"
+        _check_input_image(backbone, name)
         if factory is not None:
             _check_instances(backbone, factory, dict(kwargs or {}), name)
     finally:
         backbone.train(was_training)
+
+
+def _check_input_image(backbone: Backbone, name: str) -> None:
+    """``input_image`` of a small frame (a tilted plane at about 0.8 m) is (H, W, in_channels) uint8."""
+    from semcorr.types import Intrinsics
+
+    h, w = 24, 32
+    color = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    depth = (0.8 + 0.002 * np.arange(w, dtype=np.float32))[None, :].repeat(h, axis=0)
+    intrinsics = Intrinsics(40.0, 40.0, w / 2, h / 2, w, h)
+    image = backbone.input_image(color.copy(), depth, intrinsics) if backbone.needs_depth \
+        else backbone.input_image(color.copy())
+    assert isinstance(image, np.ndarray) and image.dtype == np.uint8, (
+        f"{name}: input_image must return a uint8 array, got {type(image).__name__} {getattr(image, 'dtype', '')}")
+    assert image.shape == (h, w, backbone.in_channels), (
+        f"{name}: input_image of a {h}×{w} frame is {image.shape}, expected ({h}, {w}, {backbone.in_channels})")
 
 
 # --------------------------------------------------------------------- determinism and config() coverage
@@ -187,7 +204,7 @@ def config_variants(factory: Callable[..., Any], kwargs: Mapping[str, Any] | Non
 def _check_instances(backbone: Backbone, factory: Callable[..., Backbone], kwargs: dict[str, Any], name: str) -> None:
     shown = ", ".join(f"{k}={v!r}" for k, v in kwargs.items()) or "no arguments"
     H, W = _sizes(backbone)[0]
-    images = torch.rand(2, 3, H, W, generator=torch.Generator().manual_seed(1))
+    images = torch.rand(2, backbone.in_channels, H, W, generator=torch.Generator().manual_seed(1))
     reference = _features(backbone, images)
     reference_key = _config_key(backbone, name)
 

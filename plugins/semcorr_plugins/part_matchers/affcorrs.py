@@ -18,8 +18,9 @@ Method (re-implemented from the paper's description, current libraries, CPU or G
    divided by their maximum and *(ours)* remapped monotonically so that about ``area_prior`` (1.5) × the
    demo part's share of the demo object lies above 0.5 (without it the max-normalised scores spread over
    half the object). They are resampled bilinearly to image pixels and a dense CRF (``pydensecrf``:
-   Gaussian + bilateral terms, unaries ``-log p``) gives the final mask, restricted to the novel object mask
-   when one is given. A peak below ``min_peak`` or an empty CRF result → empty mask, score 0.
+   Gaussian + bilateral terms, unaries ``-log p``; the bilateral term compares the last image the backbone
+   saw: the colour image, or the shaded depth for ``shaded_depth``) gives the final mask, restricted to the
+   novel object mask when one is given. A peak below ``min_peak`` or an empty CRF result → empty mask, score 0.
 
 Measured (``benchmarks/part_matcher_iou.py --pairs 10``, one training-family demo → 10 novel test-family
 pour pairs, object masks given, 2-core CPU, 0.4 s per match): mean IoU 0.146 (manipulator 0.153,
@@ -166,10 +167,12 @@ def backbone_device(backbone: Backbone) -> torch.device:
 
 @torch.no_grad()
 def crop_features(backbone: Backbone, image: np.ndarray, crop: SquareCrop) -> torch.Tensor:
-    """(h, w, C) unit-norm descriptors of the crop of ``image`` (H, W, 3) uint8, on the backbone's device."""
+    """(h, w, C) unit-norm descriptors of the crop of ``image`` (H, W, ``backbone.in_channels``) uint8 (the
+    backbone's :meth:`~semcorr.contracts.Backbone.input_image`), on the backbone's device."""
+    chunks = [np.ascontiguousarray(image[..., k: k + 3]) for k in range(0, image.shape[-1], 3)]
     if crop.scale < 1:  # anti-alias before shrinking (warpAffine has no area interpolation)
-        image = cv2.GaussianBlur(image, (0, 0), sigmaX=0.5 / crop.scale)
-    rgb = crop.warp(image, cv2.INTER_LINEAR)
+        chunks = [cv2.GaussianBlur(c, (0, 0), sigmaX=0.5 / crop.scale) for c in chunks]
+    rgb = np.concatenate([crop.warp(c, cv2.INTER_LINEAR) for c in chunks], axis=-1)
     device = backbone_device(backbone)
     x = torch.from_numpy(np.ascontiguousarray(rgb)).to(device).permute(2, 0, 1)[None].float() / 255.0
     was_training = backbone.training
@@ -229,6 +232,9 @@ class PreparedPair:
     novel_fg: np.ndarray  # (h2, w2) bool
     novel_crop: SquareCrop
     novel_mask: np.ndarray | None  # (H, W) bool or None
+    #: (H, W, 3) uint8: the last image the backbone saw of the novel view (the colour image for an RGB backbone,
+    #: the shaded depth for shaded_depth): what the CRF's colour term compares
+    novel_view: np.ndarray | None = None
 
 
 #: demonstration crops whose descriptors a matcher keeps (both objects of a few demonstrations)
@@ -247,6 +253,8 @@ class BackboneMatcherBase(PartMatcher):
         self.backbone_name = backbone
         self.backbone_kwargs = dict(backbone_kwargs or {})
         self.backbone: Backbone = create_backbone(backbone, **self.backbone_kwargs)
+        #: a backbone that builds its input from the depth (e.g. shaded_depth) makes the matcher take the depth
+        self.needs_depth = bool(self.backbone.needs_depth)
         if device is not None:
             self.backbone.to(torch.device(device))
         if input_size < self.backbone.patch_size:
@@ -280,8 +288,23 @@ class BackboneMatcherBase(PartMatcher):
         return {"backbone": self.backbone_name, "backbone_config": self.backbone.config(),
                 "input_size": self.input_size, "margin": self.margin}
 
-    def prepare(self, demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask) -> PreparedPair:
-        """Validate inputs, crop both images around their objects and run the backbone."""
+    def backbone_image(self, image: np.ndarray, depth: Any, what: str) -> np.ndarray:
+        """What the backbone runs on for ``image``: its :meth:`~semcorr.contracts.Backbone.input_image`, from
+        ``depth`` (a :class:`~semcorr.types.DepthView`) when the backbone needs it."""
+        if not self.backbone.needs_depth:
+            return self.backbone.input_image(image)
+        if depth is None:
+            raise ValueError(f"{type(self).__name__}.match: its backbone {self.backbone_name!r} builds its input from "
+                             f"the depth; pass {what}_depth (a DepthView of the {what} image)")
+        if np.shape(depth.depth) != image.shape[:2]:
+            raise ValueError(f"{type(self).__name__}.match: {what}_depth is {np.shape(depth.depth)}, the {what} image "
+                             f"{image.shape[:2]}")
+        return self.backbone.input_image(image, np.asarray(depth.depth), depth.intrinsics)
+
+    def prepare(self, demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask,
+                demo_depth=None, novel_depth=None) -> PreparedPair:
+        """Validate inputs, crop both images around their objects and run the backbone (on what its
+        ``input_image`` makes of each image and, for a backbone that needs it, of its depth)."""
         who = type(self).__name__
         demo_image = check_image(demo_image, f"{who}.match: demo_image")
         novel_image = check_image(novel_image, f"{who}.match: novel_image")
@@ -304,9 +327,10 @@ class BackboneMatcherBase(PartMatcher):
             fg = select(cell_fractions(novel_obj, novel_crop, p, s))
         else:
             fg = np.ones(self.backbone.grid_size(self.input_size, self.input_size), bool)
-        return PreparedPair(self.demo_features(demo_image, demo_crop),
-                            crop_features(self.backbone, novel_image, novel_crop),
-                            part, rest, bg, fg, novel_crop, novel_obj)
+        novel_in = self.backbone_image(novel_image, novel_depth, "novel")
+        return PreparedPair(self.demo_features(self.backbone_image(demo_image, demo_depth, "demo"), demo_crop),
+                            crop_features(self.backbone, novel_in, novel_crop),
+                            part, rest, bg, fg, novel_crop, novel_obj, np.ascontiguousarray(novel_in[..., -3:]))
 
     def empty(self, novel_image: np.ndarray) -> PartMatch:
         return PartMatch(np.zeros(novel_image.shape[:2], bool), 0.0)
@@ -501,8 +525,11 @@ class AffCorrsMatcher(BackboneMatcherBase):
             cells[fg] = score[(novel[fg] @ T.T).argmax(dim=1)]
         return cells.reshape(pair.novel_fg.shape).cpu().numpy()
 
-    def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None) -> PartMatch:
-        pair = self.prepare(demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask)
+    def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None,
+              demo_depth=None, novel_depth=None) -> PartMatch:
+        """``demo_depth`` / ``novel_depth``: only for a backbone that builds its input from the depth."""
+        pair = self.prepare(demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask,
+                            demo_depth, novel_depth)
         cells = self.cell_probabilities(pair)
         peak = float(cells.max())
         if peak < self.min_peak:
@@ -522,7 +549,8 @@ class AffCorrsMatcher(BackboneMatcherBase):
             rs, cs = bbox_slices(region, pad=4)
             mask = np.zeros((H, W), bool)
             marginal = np.zeros((H, W), np.float32)
-            mask[rs, cs], marginal[rs, cs] = dense_crf(np.ascontiguousarray(novel_image[rs, cs]), prob[rs, cs],
+            view = pair.novel_view if pair.novel_view is not None else novel_image
+            mask[rs, cs], marginal[rs, cs] = dense_crf(np.ascontiguousarray(view[rs, cs]), prob[rs, cs],
                                                        self.crf_iterations, **self.crf_params)
         else:
             mask, marginal = prob >= self.threshold, prob

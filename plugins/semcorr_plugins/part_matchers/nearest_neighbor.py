@@ -35,8 +35,11 @@ class NearestNeighborMatcher(BackboneMatcherBase):
     def config(self) -> dict[str, Any]:
         return {**super().config(), "mutual": self.mutual, "mutual_radius": self.mutual_radius}
 
-    def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None) -> PartMatch:
-        pair = self.prepare(demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask)
+    def match(self, demo_image, demo_roi_mask, novel_image, demo_object_mask=None, novel_object_mask=None,
+              demo_depth=None, novel_depth=None) -> PartMatch:
+        """``demo_depth`` / ``novel_depth``: only for a backbone that builds its input from the depth."""
+        pair = self.prepare(demo_image, demo_roi_mask, novel_image, demo_object_mask, novel_object_mask,
+                            demo_depth, novel_depth)
         C = pair.demo_feats.shape[-1]
         h2, w2 = pair.novel_fg.shape
         demo, novel = pair.demo_feats.reshape(-1, C), pair.novel_feats.reshape(-1, C)

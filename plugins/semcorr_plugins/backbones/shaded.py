@@ -1,0 +1,82 @@
+"""Any backbone on a shaded rendering of the frame's depth: features that see shape, not paint.
+
+``shaded_depth`` wraps a registered RGB backbone. Its input image is the view's own depth, back-projected,
+its surface normals lit by a light at the camera, grey (:func:`semcorr.perception.shading.shaded_depth`):
+the same mug under any texture gives the same image, so handles, rims and walls get the same descriptors
+on mugs of another family. ``image="rgb+shaded"`` runs the wrapped backbone on the colour image and on the
+shaded one and puts the two descriptors side by side (twice the channels).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from semcorr.contracts.backbone import Backbone
+from semcorr.defaults import DEFAULT_BACKBONE
+from semcorr.perception.shading import shaded_depth
+from semcorr.registry import BACKBONES, create_backbone
+
+IMAGES = ("shaded", "rgb+shaded")
+
+
+class ShadedDepthBackbone(Backbone):
+    """``backbone`` (a registered RGB backbone, built with ``backbone_kwargs``) run on the shaded depth of each
+    view (``image="shaded"``), or on the colour image and the shaded depth, features concatenated
+    (``"rgb+shaded"``). ``smooth_px`` / ``smooth_m``: the bilateral smoothing of the depth before its normals
+    are taken (spatial sigma in pixels, range sigma in metres; ``smooth_px=0`` = raw depth)."""
+
+    needs_depth = True
+
+    def __init__(
+        self,
+        backbone: str = DEFAULT_BACKBONE,
+        backbone_kwargs: dict[str, Any] | None = None,
+        image: Literal["shaded", "rgb+shaded"] = "shaded",
+        smooth_px: float = 2.0,
+        smooth_m: float = 0.01,
+    ) -> None:
+        super().__init__()
+        if image not in IMAGES:
+            raise ValueError(f"ShadedDepthBackbone: image must be one of {', '.join(IMAGES)}, got {image!r}")
+        for name, value in (("smooth_px", smooth_px), ("smooth_m", smooth_m)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+                raise ValueError(f"ShadedDepthBackbone: {name} must be a non-negative number, got {value!r}")
+        self.inner: Backbone = create_backbone(backbone, **dict(backbone_kwargs or {}))
+        if self.inner.needs_depth or self.inner.in_channels != 3:
+            raise ValueError(f"ShadedDepthBackbone: the wrapped backbone {backbone!r} must take an RGB image (it "
+                             f"takes {self.inner.in_channels} channels{', and depth' if self.inner.needs_depth else ''})")
+        self.backbone_name = BACKBONES.canonical(backbone)
+        self.image = image
+        self.smooth_px, self.smooth_m = float(smooth_px), float(smooth_m)
+        self.copies = 1 if image == "shaded" else 2
+        self.in_channels = 3 * self.copies
+        self.feature_dim = self.inner.feature_dim * self.copies
+        self.patch_size, self.stride = self.inner.patch_size, self.inner.stride
+        self.mean, self.std = self.inner.mean, self.inner.std
+
+    @classmethod
+    def contract_test_kwargs(cls) -> dict[str, Any]:
+        return {"backbone": "tiny_test"}
+
+    def input_image(self, color: np.ndarray, depth: np.ndarray | None = None, intrinsics: Any = None) -> np.ndarray:
+        """(H, W, 3) grey shaded depth, or (H, W, 6) colour then shaded depth for ``"rgb+shaded"``."""
+        if depth is None or intrinsics is None:
+            raise ValueError("shaded_depth backbone: the frame's depth and intrinsics are needed to shade it")
+        shaded = shaded_depth(depth, intrinsics, self.smooth_px, self.smooth_m)
+        return shaded if self.copies == 1 else np.concatenate([np.asarray(color, np.uint8), shaded], axis=-1)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3 · copies, H, W) in [0, 1] → (B, feature_dim, h, w): the wrapped backbone on each 3-channel
+        image, features side by side."""
+        if images.ndim != 4 or images.shape[1] != self.in_channels:
+            raise ValueError(f"ShadedDepthBackbone ({self.image}): images must be (B, {self.in_channels}, H, W), "
+                             f"got {tuple(images.shape)}")
+        chunks = images.split(3, dim=1)
+        return torch.cat([self.inner(chunk.contiguous()) for chunk in chunks], dim=1)
+
+    def config(self) -> dict[str, Any]:
+        return {**super().config(), "model": "shaded_depth", "image": self.image, "smooth_px": self.smooth_px,
+                "smooth_m": self.smooth_m, "backbone": self.backbone_name, "backbone_config": self.inner.config()}
