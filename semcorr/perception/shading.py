@@ -36,16 +36,22 @@ def smooth_depth(depth: np.ndarray, valid: np.ndarray, sigma_px: float, sigma_m:
     return out
 
 
+def pixel_rays(intrinsics: Intrinsics, height: int, width: int) -> np.ndarray:
+    """(H, W, 3) float32 ray of each pixel's centre at unit depth, camera frame: ``((u + 0.5 - cx) / fx,
+    (v + 0.5 - cy) / fy, 1)``; the pixel's point at depth ``z`` is ``z`` times it."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    return np.stack([(u + 0.5 - intrinsics.cx) / intrinsics.fx, (v + 0.5 - intrinsics.cy) / intrinsics.fy,
+                     np.ones_like(u)], axis=-1)
+
+
 def surface_normals(depth: np.ndarray, intrinsics: Intrinsics, valid: np.ndarray,
-                    eps: float = 1e-12) -> np.ndarray:
+                    eps: float = 1e-12, rays: np.ndarray | None = None) -> np.ndarray:
     """(H, W, 3) unit normals in the camera frame (x right, y down, z forward), turned towards the camera, from
     central differences of the back-projected points; zero where a pixel or one of its four neighbours has no
-    valid depth."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    valid depth. ``rays``: :func:`pixel_rays` of the image, when the caller has them."""
+    rays = pixel_rays(intrinsics, *depth.shape) if rays is None else rays
     z = np.where(valid, depth, np.nan).astype(np.float32)
-    points = np.stack([(u + 0.5 - intrinsics.cx) * z / intrinsics.fx,
-                       (v + 0.5 - intrinsics.cy) * z / intrinsics.fy, z], axis=-1)
+    points = rays * z[..., None]
     d_du = np.gradient(points, axis=1)
     d_dv = np.gradient(points, axis=0)
     n = np.cross(d_du, d_dv)
@@ -77,11 +83,8 @@ def shaded_depth(
         raise ValueError(f"shaded_depth: depth is {depth.shape[0]}x{depth.shape[1]} but the intrinsics are for "
                          f"{intrinsics.height}x{intrinsics.width} images")
     valid = valid_depth(depth, min_depth, max_depth)
-    n = surface_normals(smooth_depth(depth, valid, smooth_px, smooth_m), intrinsics, valid)
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    rays = np.stack([(u + 0.5 - intrinsics.cx) / intrinsics.fx, (v + 0.5 - intrinsics.cy) / intrinsics.fy,
-                     np.ones_like(u)], axis=-1)
+    rays = pixel_rays(intrinsics, *depth.shape)
+    n = surface_normals(smooth_depth(depth, valid, smooth_px, smooth_m), intrinsics, valid, rays=rays)
     to_camera = -rays / np.linalg.norm(rays, axis=-1, keepdims=True)
     lit = np.clip(np.sum(n * to_camera, axis=-1), 0.0, 1.0)
     has_normal = np.any(n != 0, axis=-1) & valid
