@@ -253,15 +253,16 @@ def test_signals_stop_with_a_checkpoint_and_the_same_command_resumes(tmp_path, c
     """SIGTERM, then SIGINT, stop a fit at a batch boundary with checkpoints/last.ckpt of that step; the same
     command into the same --run_dir resumes from it (while a run holds the folder, a second is refused), and
     the resumed training ends where an uninterrupted one does. The last run has a terminal: a progress bar."""
-    run = tmp_path / "run"
-    args = ["fit", "--config", SMOKE, "--data.steps", "60", *TINY, "--checkpoint.every_n_steps", "5",
+    # 200 steps of ~50 ms: the signals land well before the end even on a loaded machine
+    run, n = tmp_path / "run", 200
+    args = ["fit", "--config", SMOKE, "--data.steps", str(n), *TINY, "--checkpoint.every_n_steps", "5",
             "--trainer.logger", "false", "--run_dir", str(run)]
     ckpt = run / "checkpoints" / "last.ckpt"
 
     first = subprocess.Popen(_semcorr(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
                              cwd=tmp_path)
     try:
-        _Lines(first.stdout).wait_for(r"^step (\d+)/60")
+        _Lines(first.stdout).wait_for(rf"^step (\d+)/{n}")
         assert main(args) == 2  # the folder is in use
         assert f"in use by pid {first.pid} on host " in capsys.readouterr().err
         first.send_signal(signal.SIGTERM)
@@ -273,23 +274,26 @@ def test_signals_stop_with_a_checkpoint_and_the_same_command_resumes(tmp_path, c
                      r"run the same command again$", err, re.M)
     assert stop, err[-3000:]
     k1 = int(stop[1])
-    assert 0 < k1 < 60 and _step(ckpt) == k1
+    assert 0 < k1 < n and _step(ckpt) == k1
     assert json.loads((run / "run.json").read_text())["status"] == "interrupted"
 
+    # SIGINT as at a terminal, even where this test was started with SIGINT ignored (`nohup … &`)
     second = subprocess.Popen(_semcorr(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(),
-                              cwd=tmp_path)
+                              cwd=tmp_path, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
-        _Lines(second.stdout).wait_for(rf"^step ({k1 + 2}|{k1 + 3}|{k1 + 4})/60")
+        lines = _Lines(second.stdout)
+        while int(lines.wait_for(rf"^step (\d+)/{n}")[1]) < k1 + 2:  # a step or more after the resume
+            pass
         second.send_signal(signal.SIGINT)
         err = second.communicate(timeout=120)[1]
     finally:
         second.kill()
     assert second.returncode == 130, err[-3000:]
-    assert f"semcorr fit: resuming {run} from step {k1} of 60 ({ckpt})" in err
+    assert f"semcorr fit: resuming {run} from step {k1} of {n} ({ckpt})" in err
     stop = re.search(r"semcorr fit: stopped by SIGINT at step (\d+); checkpoint", err)
     assert stop, err[-3000:]
     k2 = int(stop[1])
-    assert k1 < k2 < 60 and _step(ckpt) == k2
+    assert k1 < k2 < n and _step(ckpt) == k2
     assert "resuming from a checkpoint that ended before the epoch ended" not in err
 
     master, slave = pty.openpty()
@@ -309,19 +313,23 @@ def test_signals_stop_with_a_checkpoint_and_the_same_command_resumes(tmp_path, c
     err = third.communicate(timeout=120)[1].decode()
     tty = b"".join(chunks).decode(errors="replace")
     assert third.returncode == 0, err[-3000:]
-    assert f"semcorr fit: resuming {run} from step {k2} of 60" in err
-    assert "━" in tty and not re.search(r"^step \d+/60 \(", tty, re.M), tty[-2000:]
-    assert "semcorr fit: done, 60 steps in " in tty and _step(ckpt) == 60
+    assert f"semcorr fit: resuming {run} from step {k2} of {n}" in err
+    assert "━" in tty and not re.search(rf"^step \d+/{n} \(", tty, re.M), tty[-2000:]
+    assert f"semcorr fit: done, {n} steps in " in tty and _step(ckpt) == n
 
-    # the same training without interruptions ends with the same weights
+    # the same training without interruptions ends with the same weights (in a process of its own, as the
+    # interrupted ones: this one's thread count and other state may differ)
     import torch
 
     whole = tmp_path / "whole"
-    assert main([*args[:-1], str(whole)]) == 0
+    straight_run = subprocess.run(_semcorr(*args[:-1], str(whole)), capture_output=True, text=True, env=_env(),
+                                  cwd=tmp_path, timeout=300)
+    assert straight_run.returncode == 0, straight_run.stderr[-3000:]
     resumed = torch.load(ckpt, map_location="cpu", weights_only=True)["state_dict"]
     straight = torch.load(whole / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=True)["state_dict"]
     for name, value in straight.items():
-        torch.testing.assert_close(resumed[name], value, rtol=1e-5, atol=1e-6, msg=name)
+        torch.testing.assert_close(resumed[name], value, rtol=1e-5, atol=1e-6,
+                                   msg=lambda m, name=name: f"{name} (stopped at steps {k1} and {k2}): {m}")
 
 
 # ---------------------------------------------------------------------------- --plugin on demonstrations

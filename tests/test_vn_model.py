@@ -15,7 +15,15 @@ from semcorr.model.losses import cross_pose_losses
 from semcorr.registry import MODELS, create_model
 from semcorr.testing import check_plugin
 
-torch.set_num_threads(1)
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Small tensors: one thread is fastest. Restored afterwards (this process runs the other tests too)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
 
 C = 4  # feature width of the tests
 SMALL = dict(emb_dim=32, vn_widths=[8, 16], edge_k=8, edge_pool=64, heads=2, ff_dim=64, residual_channels=4)
