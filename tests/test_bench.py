@@ -341,7 +341,7 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
 
     out = tmp_path / "rack"
     assert main(["bench", "mug-rack", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods",
-                 "taxpose,semcorr-whole-sem", "--out", str(out)]) == 0
+                 "taxpose,semcorr-whole-sem,semcorr-vn-whole", "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["task"] == "mug-rack"
     assert results["rack"] == {"n_racks": 1, "rack_pegs": 1, "rack_placement": "fixed"}
@@ -355,6 +355,11 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     sem = json.loads((out / "runs" / "semcorr-whole-sem" / "shots1" / "seed0.json").read_text())
     assert sem["config"]["backbone"] == "tiny_test" and sem["config"]["whole_objects"] is True
     assert sem["config"]["matcher"] is None and len(sem["per_pair"]) == 2 and not sem["errors"]
+    # the equivariant model: trained without rotation augmentation, one yaw, and hung or not like the others
+    vn = json.loads((out / "runs" / "semcorr-vn-whole" / "shots1" / "seed0.json").read_text())
+    assert vn["config"]["model"] == "semcorr_vn" and vn["config"]["rotation_augment"] == "none"
+    assert "yaws" not in vn["config"] and len(vn["per_pair"]) == 2 and not vn["errors"]
+    assert "equivariant by construction" in (out / "results.md").read_text()
     diag = results["diagnostics"]["taxpose"]["1"]
     assert diag["predictions"] == 2 and diag["n_near_view"] + diag["n_far_view"] == 2
     md = (out / "results.md").read_text()

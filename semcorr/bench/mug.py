@@ -41,8 +41,8 @@ from typing import Any
 
 import numpy as np
 
-from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, observed_to_oracle_goal, oracle_regions, pose_diagnostics,
-                                   pour_score, rack_score)
+from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, model_is_se3_equivariant, observed_to_oracle_goal,
+                                   oracle_regions, pose_diagnostics, pour_score, rack_score)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT,
                               DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_prediction_flags, reestimate_rounds)
@@ -71,6 +71,12 @@ class Method:
         """The model's input kind (``semcorr.defaults.OBJECTS``)."""
         return "whole" if self.whole_objects else "region"
 
+    @property
+    def se3_equivariant(self) -> bool:
+        """Whether the model follows rigid motions of its inputs by construction: trained without rotation
+        augmentation, predicted without test-time yaws."""
+        return model_is_se3_equivariant(self.model)
+
 
 METHODS: dict[str, Method] = {
     "semcorr": Method("semcorr", True, "Ours (semantic)"),
@@ -80,6 +86,11 @@ METHODS: dict[str, Method] = {
     "semcorr-whole": Method("semcorr", False, "Our model, geometry only, on the whole objects", whole_objects=True),
     "semcorr-whole-sem": Method("semcorr", True, "Our model with semantic features, on the whole objects",
                                 whole_objects=True),
+    "semcorr-vn": Method("semcorr_vn", True, "Equivariant model (Vector Neurons), semantic, on the regions"),
+    "semcorr-vn-nosem": Method("semcorr_vn", False, "Equivariant model (Vector Neurons), geometry only, on the "
+                                                    "regions"),
+    "semcorr-vn-whole": Method("semcorr_vn", False, "Equivariant model (Vector Neurons), geometry only, on the whole "
+                                                    "objects", whole_objects=True),
 }
 
 #: success rates (fraction) reported in the paper, per task/setting → method → shots ("" = shots not stated)
@@ -127,6 +138,8 @@ class Profile:
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
         #: measured on the 2-core CPU (loaded): 1.46× the ms/step of semcorr's profile
         "taxpose": {"emb_dim": 128, "edge_widths": [32, 32, 64], "k": 10, "ff_dim": 256},
+        #: the plugin's defaults are its CPU profile (0.93× semcorr's ms/step, loaded: docs/equivariant-model.md)
+        "semcorr_vn": {},
     })
 
     def model_backbone(self) -> tuple[str, dict]:
@@ -150,7 +163,9 @@ PROFILES: dict[str, Profile] = {
         backbone="tiny_test", part_matcher="nearest_neighbor", part_matcher_kwargs={"backbone": "tiny_test"},
         n_mugs=2, n_racks=1, n_train_pairs=2, n_test_pairs=2, steps=3, batch_size=2, num_points=64,
         model_kwargs={"semcorr": {"emb_dim": 32, "ff_dim": 64},
-                      "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64}}),
+                      "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64},
+                      "semcorr_vn": {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 8, "edge_pool": 64, "ff_dim": 32,
+                                     "residual_channels": 4}}),
 }
 
 
@@ -227,6 +242,11 @@ class BenchConfig:
         ``novel_roi``."""
         return "whole" if METHODS[method].whole_objects else self.novel_roi
 
+    def yaws_for(self, method: str) -> int:
+        """Test-time yaws of ``method``'s predictions: ``yaws``, or 1 for an equivariant model (each turned copy
+        would give the same answer)."""
+        return 1 if METHODS[method].se3_equivariant else self.yaws
+
     def rounds(self, method: str) -> int:
         """Region re-estimation rounds used for ``method`` (none for a whole-object method)."""
         m = METHODS[method]
@@ -242,7 +262,8 @@ class BenchConfig:
                         else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
-            **({"yaws": self.yaws} if self.yaws != 1 else {}),  # absent when off: earlier records stay valid
+            **({"yaws": self.yaws_for(method)} if self.yaws_for(method) != 1 else {}),  # absent when off: earlier
+            # records stay valid
             **({"max_points": self.max_points} if self.max_points is not None else {}),  # likewise
             **({"test_objects": ({"file": self.test_objects, "sha256": self.user_objects_sha256}
                                  if self.user_objects else self.test_objects)}
@@ -269,6 +290,7 @@ class BenchConfig:
             **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
             **({"loss_weights": p.loss_weights} if p.loss_weights else {}),  # likewise
             **({"depth_noise": self.depth_noise} if self.depth_noise else {}),  # likewise (the test scenes too)
+            **({"rotation_augment": "none"} if METHODS[method].se3_equivariant else {}),
         }
 
     def training_settings(self) -> dict[str, Any]:
@@ -567,8 +589,9 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
         train_fit = training_fit(module, own_pairs())
     pour_fit = trained.get("train_pour_fit") if trained is not None else None
-    if cfg.task == "mug-pour" and (pour_fit is None or pour_fit.get("yaws") != cfg.yaws):
-        pour_fit = training_pour_fit(module, own_pairs(), [ws.demo(i) for i in chosen], cfg.yaws)
+    yaws = cfg.yaws_for(method)
+    if cfg.task == "mug-pour" and (pour_fit is None or pour_fit.get("yaws") != yaws):
+        pour_fit = training_pour_fit(module, own_pairs(), [ws.demo(i) for i in chosen], yaws)
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
@@ -580,7 +603,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             full_a, full_b = ws.full_clouds(j)
             pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
                                               feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b),
-                                              up=ws.up(j), yaws=cfg.yaws, max_points=cfg.max_points)
+                                              up=ws.up(j), yaws=yaws, max_points=cfg.max_points)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
@@ -893,6 +916,15 @@ def _depth_noise_text(cfg: BenchConfig) -> str:
     return f", depth noise: {1000 * cfg.depth_noise:g} mm at 1 m (growing with the range squared)"
 
 
+def _equivariant_text(cfg: BenchConfig) -> str:
+    """Which methods' models are equivariant by construction, in words (empty when none is)."""
+    names = [m for m in cfg.methods if METHODS[m].se3_equivariant]
+    if not names:
+        return ""
+    return (f" ({', '.join(f'`{m}`' for m in names)}: equivariant by construction, so 1 yaw and no rotation "
+            f"augmentation in training)")
+
+
 def _normals_text(cfg: BenchConfig) -> str:
     """Our model's normal inputs in words (empty when off)."""
     k = cfg.profile.model_kwargs.get("semcorr", {}).get("normals_k", 0)
@@ -906,7 +938,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
-             f"test-time yaws: {cfg.yaws}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_equivariant_text(cfg)}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{_rack_text(cfg)}{_pour_text(cfg)}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]

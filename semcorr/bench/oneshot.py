@@ -173,6 +173,20 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
                            np.asarray(meta["T_world_from_a_goal"], float))
 
 
+def model_is_se3_equivariant(model: str) -> bool:
+    """Whether the registered cross-pose model ``model`` declares ``se3_equivariant`` (loads its class only)."""
+    from semcorr.registry import MODELS
+
+    return bool(getattr(MODELS.load(model), "se3_equivariant", False))
+
+
+def training_rotations(model: str, setting: str) -> tuple[str, str]:
+    """(``rotation``, ``scene_rotation``) of :class:`~semcorr.model.data.CrossPoseDataModule` for ``model`` in
+    ``setting``: A turned as the setting's objects are and the scene yawed, or ``("none", "none")`` for a model
+    that is ``se3_equivariant`` (every turned copy of a sample gives it the same loss)."""
+    return ("none", "none") if model_is_se3_equivariant(model) else (setting, "upright")
+
+
 def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_lines: bool = False):
     """Train a ``CrossPoseModule`` on ``pairs`` for ``cfg.steps`` steps; returns (module, checkpoint path).
     ``logger``: the Lightning logger of the fit (default: a W&B offline run of its own in ``run_dir``).
@@ -185,9 +199,11 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
     from semcorr.model.module import CrossPoseModule
 
     # augmentation: A turned like the setting's objects (upright: yaw only), the scene yawed about the table
-    # normal, so one demonstration covers every yaw of the pair and of the camera
+    # normal, so one demonstration covers every yaw of the pair and of the camera; a model that follows
+    # rotations by construction needs neither
+    rotation, scene_rotation = training_rotations(cfg.model, cfg.setting)
     data = CrossPoseDataModule(num_points=cfg.num_points, batch_size=cfg.batch_size, steps=cfg.steps, seed=cfg.seed,
-                               rotation=cfg.setting, scene_rotation="upright",
+                               rotation=rotation, scene_rotation=scene_rotation,
                                feature_dropout=cfg.feature_dropout, feature_noise=cfg.feature_noise,
                                view_augment=cfg.view_augment, scale_augment=cfg.scale_augment)
     data.add_pairs(pairs)

@@ -40,9 +40,15 @@ class CrossPoseModel(Contract, nn.Module, ABC):
     ``forward(points_a (B, N, 3), feats_a (B, N, C), points_b (B, M, 3), feats_b (B, M, C))`` →
     :class:`CrossPoseOutput`. Points are metres in one common frame (any frame: the output transform
     is expressed in it).
+
+    ``se3_equivariant``: a class that sets it True promises that its prediction follows rigid motions of
+    either input exactly, by construction (not by training): for rigid ``G``, ``T(G·A, B) = T(A, B)·G⁻¹`` and
+    ``T(A, G·B) = G·T(A, B)``. The framework then skips what such a model does not need: the rotation
+    augmentation of its training data and test-time yaws. The contract suite checks the promise.
     """
 
     kind: ClassVar[str] = "model"
+    se3_equivariant: ClassVar[bool] = False
 
     feature_dim: int
 

@@ -138,6 +138,8 @@ SCENE_ROTATIONS = ("none", "upright", "arbitrary")
 
 
 def _rotation(rng: np.random.Generator, mode: str, up_axis: np.ndarray) -> np.ndarray:
+    if mode == "none":  # draws nothing
+        return np.eye(3)
     if mode == "arbitrary":
         return Rotation.random(random_state=rng).as_matrix()
     return Rotation.from_rotvec(rng.uniform(-np.pi, np.pi) * up_axis).as_matrix()
@@ -193,7 +195,8 @@ class CrossPoseDataset(Dataset):
 
     Sample ``i`` uses pair ``i % len(pairs)``: a random subset of ``num_points`` points per object (with
     replacement when an object has fewer); A moved by a random rigid transform (rotation about its centroid:
-    ``rotation="arbitrary"`` or a yaw about the up direction for ``"upright"``; translation
+    ``rotation="arbitrary"``, a yaw about the up direction for ``"upright"``, none for ``"none"``: for a
+    model that follows rotations by construction, ``CrossPoseModel.se3_equivariant``); translation
     N(0, ``translation_std``) m per axis); then the whole scene rotated about B's centroid
     (``scene_rotation``: ``"none"``, ``"upright"`` = yaw about up, or ``"arbitrary"``) and shifted by
     N(0, ``translation_std``); the ground truth recomputed. The up direction is the pair's ``up`` when
@@ -292,7 +295,7 @@ class CrossPoseDataset(Dataset):
         G_a = _about(_rotation(rng, self.rotation, up), pa.mean(0), rng.normal(0, self.translation_std, 3))
         T = pair.T_goal_from_start @ np.linalg.inv(G_a)
         pa = transform_points(G_a, pa)
-        R_s = np.eye(3) if self.scene_rotation == "none" else _rotation(rng, self.scene_rotation, up)
+        R_s = _rotation(rng, self.scene_rotation, up)
         up = R_s @ up
         G_s = _about(R_s, pb.mean(0), rng.normal(0, self.translation_std, 3))
         pa, pb = transform_points(G_s, pa), transform_points(G_s, pb)
@@ -383,7 +386,7 @@ class CrossPoseDataModule(L.LightningDataModule):
         batch_size: int = 8,
         steps: int = 1000,
         val_transforms: int = 16,
-        rotation: Literal["arbitrary", "upright"] = "arbitrary",
+        rotation: Literal["arbitrary", "upright", "none"] = "arbitrary",
         seed: int = 0,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006
         translation_std: float = 0.1,
@@ -395,8 +398,8 @@ class CrossPoseDataModule(L.LightningDataModule):
         num_workers: int = 0,
     ) -> None:
         super().__init__()
-        if rotation not in ("arbitrary", "upright"):
-            raise InputError(f"CrossPoseDataModule: rotation must be 'arbitrary' or 'upright', got {rotation!r}")
+        if rotation not in SCENE_ROTATIONS:
+            raise InputError(f"CrossPoseDataModule: rotation must be one of {SCENE_ROTATIONS}, got {rotation!r}")
         check_augmentation("CrossPoseDataModule", scale_augment=scale_augment, view_augment=view_augment,
                            feature_dropout=feature_dropout, feature_noise=feature_noise, scene_rotation=scene_rotation)
         for name, value in (("num_points", num_points), ("batch_size", batch_size), ("steps", steps)):

@@ -148,10 +148,11 @@ class CrossPoseFrames:
         input), each prediction is turned back, and the ``yaws`` estimates are merged by
         :func:`~semcorr.geometry.consensus_transform` on A's points. The turned copies go through the model
         as one batch (``batch_yaws=False``: one forward pass each, the memory of one prediction). A module
-        with ``yaw_frame="layout"`` makes one: its turned copies would all normalise to the same input."""
+        with ``yaw_frame="layout"`` makes one: its turned copies would all normalise to the same input; so does
+        a model that is ``se3_equivariant``: every copy's prediction, turned back, is the same."""
         yaws = check_yaws(yaws, "predict_transform: yaws")
-        if self.hparams.yaw_frame == "layout":
-            yaws = 1  # every turned copy would normalise to the same input
+        if self.hparams.yaw_frame == "layout" or getattr(type(self.model), "se3_equivariant", False):
+            yaws = 1  # every turned copy would normalise to the same input / give the same answer
         as_numpy = isinstance(points_a, np.ndarray)
         tensors = [torch.as_tensor(np.asarray(x) if not torch.is_tensor(x) else x) for x in (points_a, feats_a, points_b, feats_b)]
         single = tensors[0].dim() == 2

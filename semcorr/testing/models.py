@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import copy
 import json
 
 import torch
 
 from semcorr.contracts.model import CrossPoseModel, CrossPoseOutput
+from semcorr.geometry import geodesic_distance, make_transform, transform_points
 
 
 def _assert(cond: bool, msg: str) -> None:
@@ -20,7 +22,8 @@ def check_model(model: CrossPoseModel, batch: int = 2, n_a: int = 32, n_b: int =
     Checks: ``config()`` is JSON-serialisable and holds ``feature_dim``; ``forward`` returns a
     :class:`CrossPoseOutput` with the documented shapes; ``T_pred`` is finite, rigid and proper; weights,
     when given, are finite and non-negative; a loss on the outputs back-propagates finite gradients into
-    the parameters; eval-mode forward is deterministic. Translation equivariance is not required here.
+    the parameters; eval-mode forward is deterministic. Translation equivariance is not required here; a
+    class that declares ``se3_equivariant`` is checked for it (:func:`check_se3_equivariance`).
     Raises ``AssertionError`` describing the first broken rule.
     """
     name = type(model).__qualname__
@@ -82,3 +85,40 @@ def check_model(model: CrossPoseModel, batch: int = 2, n_a: int = 32, n_b: int =
         t2 = model(pa, fa, pb, fb).T_pred
     _assert(bool(torch.allclose(t1, t2, atol=1e-5)), f"{name}: eval-mode forward is not deterministic")
     model.train()
+    if getattr(type(model), "se3_equivariant", False):
+        check_se3_equivariance(model, pa, fa, pb, fb, seed=seed)
+
+
+def _random_rigid(batch: int, g: torch.Generator, dtype: torch.dtype) -> torch.Tensor:
+    """(B, 4, 4) random proper rigid transforms (rotation from a QR decomposition, translation ~0.1 m)."""
+    q, r = torch.linalg.qr(torch.randn(batch, 3, 3, generator=g, dtype=torch.float64))
+    q = q * torch.sign(torch.diagonal(r, dim1=-2, dim2=-1)).unsqueeze(-2)
+    q[:, :, 0] *= torch.sign(torch.linalg.det(q)).unsqueeze(-1)  # det +1
+    return make_transform(q, torch.randn(batch, 3, generator=g, dtype=torch.float64) * 0.1).to(dtype)
+
+
+def check_se3_equivariance(model: CrossPoseModel, pa: torch.Tensor, fa: torch.Tensor, pb: torch.Tensor,
+                           fb: torch.Tensor, seed: int = 0) -> None:
+    """The promise of ``se3_equivariant`` on inputs (B, N, 3)/(B, N, C)/(B, M, 3)/(B, M, C): for random rigid
+    G, ``T(G·A, B) = T(A, B)·G⁻¹`` and ``T(A, G·B) = G·T(A, B)``, in eval mode, to 1e-6 rad and 1e-7 m in
+    float64 (a copy of the model in double precision; 1e-3 rad and 1e-4 m in the model's own precision when it
+    cannot be converted). ``AssertionError`` naming the broken relation."""
+    name = type(model).__qualname__
+    try:
+        m = copy.deepcopy(model).double().eval()
+        dtype, tol = torch.float64, (1e-6, 1e-7)
+    except (RuntimeError, TypeError):
+        m = copy.deepcopy(model).eval()
+        dtype, tol = pa.dtype, (1e-3, 1e-4)
+    pa, fa, pb, fb = (x.to(dtype) for x in (pa, fa, pb, fb))
+    G = _random_rigid(pa.shape[0], torch.Generator().manual_seed(seed + 1), dtype).to(pa.device)
+    with torch.no_grad():
+        T = m(pa, fa, pb, fb).T_pred
+        cases = {"T(G·A, B) = T(A, B)·G⁻¹": (m(transform_points(G, pa), fa, pb, fb).T_pred, T @ torch.linalg.inv(G)),
+                 "T(A, G·B) = G·T(A, B)": (m(pa, fa, transform_points(G, pb), fb).T_pred, G @ T)}
+    for relation, (got, want) in cases.items():
+        rot = float(geodesic_distance(got[:, :3, :3], want[:, :3, :3]).max())
+        shift = float((got[:, :3, 3] - want[:, :3, 3]).norm(dim=-1).max())
+        _assert(rot <= tol[0] and shift <= tol[1],
+                f"{name} declares se3_equivariant but {relation} is off by {rot:.2e} rad and {shift:.2e} m "
+                f"(allowed {tol[0]:g} rad, {tol[1]:g} m)")

@@ -162,6 +162,8 @@ class VNCrossPoseModel(CrossPoseModel):
     give it normals then.
     """
 
+    se3_equivariant = True
+
     def __init__(
         self,
         feature_dim: int,
