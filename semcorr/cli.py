@@ -27,9 +27,9 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
     "train-speed": ("semcorr.bench.train_speed:main", "training speed of the cross-pose models (ms/step)"),
     "predict-speed": ("semcorr.bench.predict_speed:main",
                       "prediction speed of semcorr predict, per stage, idle and under load"),
-    "mug-pour": ("semcorr.bench.mug:main_pour", "Mug-Pour benchmark in PyBullet (paper Fig. 5): success vs shots"),
-    "mug-rack": ("semcorr.bench.mug:main_rack", "Mug-Rack benchmark in PyBullet (paper section V-A)"),
 }
+#: ``semcorr bench TASK`` for every ``semcorr.tasks`` plugin: the task benchmark (success vs shots in PyBullet)
+TASK_BENCH = "semcorr.bench.mug:main"
 
 TOP_HELP = """usage: semcorr <command> [options]
 
@@ -116,7 +116,7 @@ def _plugins_parser() -> argparse.ArgumentParser:
     ls.add_argument("--json", action="store_true",
                     help="print one JSON object instead of tables: per kind, rows with name (canonical), aliases, "
                     "object, distribution, version and conflicts (names another distribution registers too)")
-    ls.add_argument("--kind", help="only this kind (backbones, roi_estimators, part_matchers, trackers, models)")
+    ls.add_argument("--kind", help="only this kind (backbones, roi_estimators, part_matchers, trackers, models, tasks)")
     ls.add_argument("pattern", nargs="?", default="*", help="shell pattern on plugin names (default: all)")
     ck = sub.add_parser("check", help="run the contract test suite on plugins")
     ck.add_argument("--kind", help="only this kind")
@@ -244,17 +244,36 @@ def _check_plugins(kinds: list[Any], patterns: list[str]) -> int:
 
 
 # ---------------------------------------------------------------------------- bench
+def _task_help(name: str) -> str:
+    """One line on task ``name`` for ``semcorr bench --help`` (its ``summary``)."""
+    from semcorr.registry import TASKS
+
+    try:
+        return TASKS.load(name).summary or "task benchmark"
+    except Exception as exc:  # a broken task plugin is listed, not fatal to the help
+        return f"(cannot be loaded: {exc})"
+
+
 def bench_main(args: list[str]) -> int:
+    from semcorr.registry import TASKS
+
+    tasks = [t for t in TASKS.list() if t not in BENCHMARKS]
     if not args or args[0] in ("-h", "--help"):
         lines = [f"  {name:<14} {help_}" for name, (_, help_) in BENCHMARKS.items()]
-        print("usage: semcorr bench NAME [options]\n\nbenchmarks:\n" + "\n".join(lines))
+        lines += [f"  {name:<14} {_task_help(name)}" for name in tasks]
+        print("usage: semcorr bench NAME [options]\n\nbenchmarks (the tasks are the `semcorr.tasks` plugins, "
+              "`semcorr plugins list --kind tasks`):\n" + "\n".join(lines))
         return 0 if args else 2
     name, rest = args[0], args[1:]
-    if name not in BENCHMARKS:
-        print(f"semcorr bench: unknown benchmark {name!r}; available: {', '.join(BENCHMARKS)}", file=sys.stderr)
-        return 2
-    module, _, func = BENCHMARKS[name][0].partition(":")
-    return int(getattr(importlib.import_module(module), func)(rest) or 0)
+    if name in BENCHMARKS:
+        module, _, func = BENCHMARKS[name][0].partition(":")
+        return int(getattr(importlib.import_module(module), func)(rest) or 0)
+    if name in TASKS.names(include_aliases=True):
+        module, _, func = TASK_BENCH.partition(":")
+        return int(getattr(importlib.import_module(module), func)(rest, task=TASKS.canonical(name)) or 0)
+    print(f"semcorr bench: unknown benchmark {name!r}; available: {', '.join([*BENCHMARKS, *tasks])}",
+          file=sys.stderr)
+    return 2
 
 
 def predict_main(args: list[str]) -> int:

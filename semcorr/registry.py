@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from semcorr.contracts import Backbone, CrossPoseModel, PartMatcher, RoIEstimator, Tracker
+from semcorr.contracts import Backbone, CrossPoseModel, PartMatcher, RoIEstimator, Task, Tracker
 from semcorr.contracts.base import Contract
 from semcorr.errors import SemcorrError
 
@@ -401,9 +401,11 @@ ROI_ESTIMATORS = PluginKind("roi_estimators", RoIEstimator, "semcorr.testing.roi
 PART_MATCHERS = PluginKind("part_matchers", PartMatcher, "semcorr.testing.part_matchers:check_part_matcher")
 TRACKERS = PluginKind("trackers", Tracker, "semcorr.testing.trackers:check_tracker")
 MODELS = PluginKind("models", CrossPoseModel, "semcorr.testing.models:check_model")
+TASKS = PluginKind("tasks", Task, "semcorr.testing.tasks:check_task")
 
 #: every plugin kind, keyed by the name used in ``semcorr plugins list --json``
-KINDS: dict[str, PluginKind] = {k.kind: k for k in (BACKBONES, ROI_ESTIMATORS, PART_MATCHERS, TRACKERS, MODELS)}
+KINDS: dict[str, PluginKind] = {k.kind: k for k in (BACKBONES, ROI_ESTIMATORS, PART_MATCHERS, TRACKERS, MODELS,
+                                                    TASKS)}
 
 
 def get_kind(kind: str) -> PluginKind:
@@ -435,3 +437,5 @@ create_tracker = TRACKERS.create
 list_trackers = TRACKERS.list
 create_model = MODELS.create
 list_models = MODELS.list
+create_task = TASKS.create
+list_tasks = TASKS.list

@@ -12,7 +12,7 @@ from semcorr.errors import InputError
 from semcorr.registry import KINDS
 from semcorr.run_folder import unique_run_dir
 
-KIND_NAMES = ["backbones", "roi_estimators", "part_matchers", "trackers", "models"]
+KIND_NAMES = ["backbones", "roi_estimators", "part_matchers", "trackers", "models", "tasks"]
 
 
 def test_top_level_help_lists_commands(capsys):

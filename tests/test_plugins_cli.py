@@ -187,7 +187,7 @@ def test_a_registry_error_is_one_line_exit_1_and_a_traceback_with_debug(capsys, 
     err = capsys.readouterr().err
     assert err.splitlines() == [
         "semcorr plugins: unknown plugin kind 'backbone'. Did you mean 'backbones'? Kinds are: backbones, "
-        "roi_estimators, part_matchers, trackers, models"]
+        "roi_estimators, part_matchers, trackers, models, tasks"]
     assert main(["plugins", "check", "--kind", "backbone", "--debug"]) == 1
     err = capsys.readouterr().err
     assert "Traceback (most recent call last)" in err and "UnknownPluginError" in err

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from semcorr.bench.oneshot import (OneShotConfig, fit_pairs, model_is_se3_equivariant, observed_to_oracle_goal,
-                                   oracle_regions, pose_diagnostics, pour_score, rack_score)
+                                   oracle_regions, pose_diagnostics)
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, DEFAULT_VIEW_AUGMENT,
                               DEFAULT_YAW_FRAME, YAW_FRAMES, YAWS_HELP, check_prediction_flags, reestimate_rounds)
@@ -91,13 +91,6 @@ METHODS: dict[str, Method] = {
                                                     "regions"),
     "semcorr-vn-whole": Method("semcorr_vn", False, "Equivariant model (Vector Neurons), geometry only, on the whole "
                                                     "objects", whole_objects=True),
-}
-
-#: success rates (fraction) reported in the paper, per task/setting → method → shots ("" = shots not stated)
-PAPER: dict[str, dict[str, dict[str, float]]] = {
-    "mug-pour/upright": {"semcorr": {"1": 0.66, "2": 0.68, "5": 0.78}, "taxpose": {"1": 0.53, "2": 0.55, "5": 0.56}},
-    "mug-rack/arbitrary": {"semcorr": {"": 0.78}, "taxpose": {"": 0.41}},
-    "mug-rack/upright": {"semcorr": {"": 1.0}, "taxpose": {"": 1.0}},
 }
 
 
@@ -283,7 +276,7 @@ class BenchConfig:
             "whole_objects": METHODS[method].whole_objects,
             "steps": p.steps, "batch_size": p.batch_size,
             "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment, "n_mugs": p.n_mugs,
-            **self.rack_key(), **self.pour_key(),
+            **self.task_key(),
             "n_train_pairs": p.n_train_pairs,
             "roi": [self.roi_estimator, self.d_thres, self.tracker],
             **({"scale_augment": p.scale_augment} if p.scale_augment else {}),  # absent when off: records stay valid
@@ -295,11 +288,29 @@ class BenchConfig:
 
     def training_settings(self) -> dict[str, Any]:
         """The training settings every method of the run shares, besides the steps and the contact threshold
-        (``results.json``'s ``training``): so runs can be told apart by them without their per-seed records."""
+        (``results.json``'s ``training``; the model arguments of the run's models only): so runs can be told apart by them without their per-seed records."""
         p = self.profile
+        models = {METHODS[m].model for m in self.methods if m in METHODS}
         return {"batch_size": p.batch_size, "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment,
-                "scale_augment": p.scale_augment, "model_kwargs": p.model_kwargs,
+                "scale_augment": p.scale_augment,
+                "model_kwargs": {k: v for k, v in p.model_kwargs.items() if k in models},
                 **({"loss_weights": p.loss_weights} if p.loss_weights else {})}
+
+    def task_plugin(self):
+        """The ``semcorr.tasks`` plugin of ``task``, built with those of the bench's task settings (``pour_approach``,
+        ``rack_placement``, the profile's ``n_racks`` and ``rack_pegs``) that its init arguments name."""
+        import inspect
+
+        from semcorr.registry import TASKS
+
+        settings = {"pour_approach": self.pour_approach, "rack_placement": self.rack_placement,
+                    "n_racks": self.profile.n_racks, "rack_pegs": self.profile.rack_pegs}
+        accepted = inspect.signature(TASKS.load(self.task)).parameters
+        return TASKS.create(self.task, **{k: v for k, v in settings.items() if k in accepted})
+
+    def task_key(self) -> dict[str, Any]:
+        """What the task's scenes depend on besides objects, seeds and setting (the task's ``config()``)."""
+        return self.task_plugin().config()
 
     def rack_key(self) -> dict[str, Any]:
         """What the rack scenes depend on (empty for Mug-Pour)."""
@@ -413,6 +424,7 @@ class Workspace:
         from semcorr.registry import create_roi_estimator, create_tracker
 
         self.cfg, self.out = cfg, out
+        self.task = cfg.task_plugin()
         self.feature_cache = out / "cache" / "features"
         self._memo: dict[Any, Any] = {}
         self.roi_estimator = create_roi_estimator(cfg.roi_estimator, d_thres=cfg.d_thres)
@@ -421,29 +433,15 @@ class Workspace:
         self.test_pool = self._pool(TEST_OBJECTS.get(cfg.test_objects))[: cfg.profile.n_test_pairs]
 
     def _pool(self, family: str | None) -> list[tuple[Any, Any]]:
-        """The (manipulator, manipulandum) pairs of ``family``'s mugs, or (None) of the user objects file's."""
-        from semcorr.sim import generate_mugs, generate_rack, user_objects_from_file
-
+        """The (manipulator, manipulandum) pairs of ``family``'s objects, or (None) of the user objects file's
+        (the task's :meth:`~semcorr.contracts.task.Task.pairs`)."""
         p = self.cfg.profile
-        mugs = generate_mugs(family, p.n_mugs, seed=0) if family else user_objects_from_file(self.cfg.test_objects)
-        if self.cfg.task == "mug-pour":
-            return [(a, b) for a in mugs for b in mugs]
-        racks = [generate_rack(i, seed=0, n_pegs=p.rack_pegs) for i in range(p.n_racks)]
-        base = [(m, r) for m in mugs for r in racks]
-        copies = -(-max(p.n_train_pairs, p.n_test_pairs) // len(base))
-        return [pair for _ in range(copies) for pair in base]
+        return self.task.pairs(family or self.cfg.test_objects, p.n_mugs, max(p.n_train_pairs, p.n_test_pairs))
 
     def _get(self, key, make):
         if key not in self._memo:
             self._memo[key] = make()
         return self._memo[key]
-
-    @property
-    def sim_config(self):
-        from semcorr.sim import DemoConfig
-
-        return DemoConfig(setting=self.cfg.setting, render_trajectory=False, rack_placement=self.cfg.rack_placement,
-                          pour_approach=self.cfg.pour_approach)
 
     def backbone(self):
         from semcorr.registry import create_backbone
@@ -459,13 +457,11 @@ class Workspace:
         return self._get("matcher", lambda: create_part_matcher(p.part_matcher, **p.part_matcher_kwargs))
 
     def demo(self, i: int):
-        from semcorr.sim import make_pour_demo, make_rack_demo
-
         from semcorr.sim.depth_noise import with_depth_noise
 
-        make = make_pour_demo if self.cfg.task == "mug-pour" else make_rack_demo
         return self._get(("demo", i), lambda: with_depth_noise(
-            make(*self.train_pool[i], seed=i, config=self.sim_config), self.cfg.depth_noise, DEPTH_NOISE_SEED + i))
+            self.task.demonstration(*self.train_pool[i], seed=i, setting=self.cfg.setting), self.cfg.depth_noise,
+            DEPTH_NOISE_SEED + i))
 
     def roi(self, i: int):
         """Region of interaction of training demo ``i`` with the backbone's features."""
@@ -493,13 +489,10 @@ class Workspace:
         return self._get(("pair", i, features, objects), make)
 
     def scene(self, j: int):
-        from semcorr.sim import make_pour_scene, make_rack_scene
-
         from semcorr.sim.depth_noise import with_depth_noise
 
-        make = make_pour_scene if self.cfg.task == "mug-pour" else make_rack_scene
         return self._get(("scene", j), lambda: with_depth_noise(
-            make(*self.test_pool[j], seed=1000 + j, config=self.sim_config), self.cfg.depth_noise,
+            self.task.scene(*self.test_pool[j], seed=1000 + j, setting=self.cfg.setting), self.cfg.depth_noise,
             DEPTH_NOISE_SEED + 1000 + j))
 
     def regions(self, demo_index: int, j: int, source: str):
@@ -529,10 +522,9 @@ class Workspace:
         return self._get(("full", j), lambda: (cloud_from_scene(s, s.mask_a, None), cloud_from_scene(s, s.mask_b, None)))
 
     def evaluate(self, j: int, T_goal_from_observed: np.ndarray):
-        """The simulator's verdict (``PourResult`` / ``RackResult``) on test scene ``j`` with the manipulator
-        moved by ``T_goal_from_observed`` (camera frame)."""
-        scorer = pour_score if self.cfg.task == "mug-pour" else rack_score
-        return scorer(self.scene(j), T_goal_from_observed)
+        """The task's verdict (:class:`~semcorr.contracts.task.TaskResult`) on test scene ``j`` with the
+        manipulator moved by ``T_goal_from_observed`` (camera frame)."""
+        return self.task.evaluate(self.scene(j), T_goal_from_observed)
 
     def score(self, j: int, T_goal_from_observed: np.ndarray) -> float:
         return float(self.evaluate(j, T_goal_from_observed).success)
@@ -680,7 +672,7 @@ def pose_error(T_pred: np.ndarray, T_oracle: np.ndarray, points_a: np.ndarray) -
 def oracle_success(ws: Workspace) -> dict[str, Any]:
     """Mean success of the oracle interaction pose on the test pairs (cached under OUT/cache)."""
     key = {"task": ws.cfg.task, "setting": ws.cfg.setting, "test_pairs": ws.cfg.test_indices(),
-           "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.rack_key(), **ws.cfg.pour_key()}
+           "n_mugs": ws.cfg.profile.n_mugs, **ws.cfg.task_key()}
     path = ws.out / "cache" / "oracle.json"
     with contextlib.suppress(OSError, UnicodeDecodeError, ValueError, TypeError, KeyError):  # no usable cache
         cached = json.loads(path.read_text())
@@ -756,7 +748,9 @@ def _per_seed_lines(results: dict[str, Any]) -> list[str]:
     """The per-seed table of ``results.md``: each seed's training pairs (shared by all methods) and each
     method's success on them."""
     methods = list(results["methods"])
-    what = "balls poured" if results["task"] == "mug-pour" else "mugs hung"
+    from semcorr.registry import TASKS
+
+    what = TASKS.load(results["task"]).success_noun
     lines = [f"Per seed (% of {what}; every method trains on the same pairs):", "",
              "| shots | seed | training pairs | " + " | ".join(f"`{m}`" for m in methods) + " |",
              "|---|---|---|" + "---|" * len(methods)]
@@ -933,7 +927,7 @@ def _normals_text(cfg: BenchConfig) -> str:
 
 def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     """``results.md`` (table beside the paper's numbers) and ``success_vs_shots.png`` (Fig. 5 left)."""
-    paper = PAPER.get(f"{cfg.task}/{cfg.setting}", {})
+    paper = cfg.task_plugin().paper.get(cfg.setting, {})
     cols = [str(k) for k in cfg.shots]
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
@@ -1487,7 +1481,7 @@ def _parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
                       novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects,
-                      max_points=ns.max_points, depth_noise=ns.depth_noise, **({"rack_placement": ns.rack_placement} if task == "mug-rack" else {"pour_approach": ns.pour_approach}))
+                      max_points=ns.max_points, depth_noise=ns.depth_noise, **{k: getattr(ns, k) for k in ("rack_placement", "pour_approach") if hasattr(ns, k)})
     return cfg, Path(ns.out)
 
 

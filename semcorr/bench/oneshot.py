@@ -142,16 +142,6 @@ def pour_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
                          np.asarray(scene.meta["T_world_from_b"], float))
 
 
-def rack_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
-    """Mug-Rack success (1/0) of the mug moved by ``T_goal_from_observed`` (camera frame) in ``scene``."""
-    from semcorr.sim import asset_from_meta, evaluate_rack
-
-    mug = asset_from_meta(scene.meta["asset_a"], asset_cache)
-    rack = asset_from_meta(scene.meta["asset_b"], asset_cache)
-    return evaluate_rack(mug, rack, scene_goal_world(scene, T_goal_from_observed),
-                         np.asarray(scene.meta["T_world_from_b"], float))
-
-
 def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = None, asset_cache=None) -> dict:
     """Task geometry of a simulated scene's prediction, for failure analysis: Mug-Pour, where the moved
     manipulator's mouth and tilt end up against the oracle's (:func:`semcorr.sim.oracle.pour_pose_error`);

@@ -7,6 +7,7 @@ from semcorr.contracts.base import Contract
 from semcorr.contracts.model import CrossPoseModel, CrossPoseOutput
 from semcorr.contracts.part_matcher import PartMatcher
 from semcorr.contracts.roi_estimator import RoIEstimator
+from semcorr.contracts.task import Task, TaskResult
 from semcorr.contracts.tracker import Tracker
 
 __all__ = [
@@ -16,5 +17,7 @@ __all__ = [
     "CrossPoseOutput",
     "PartMatcher",
     "RoIEstimator",
+    "Task",
+    "TaskResult",
     "Tracker",
 ]
