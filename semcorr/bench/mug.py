@@ -131,7 +131,7 @@ class Profile:
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
         #: measured on the 2-core CPU (loaded): 1.46× the ms/step of semcorr's profile
         "taxpose": {"emb_dim": 128, "edge_widths": [32, 32, 64], "k": 10, "ff_dim": 256},
-        #: the plugin's defaults are its CPU profile (0.93× semcorr's ms/step, loaded: docs/equivariant-model.md)
+        #: the plugin's defaults are its CPU profile (0.78× semcorr's ms/step, idle: docs/equivariant-model.md)
         "semcorr_vn": {},
     })
 

@@ -1,0 +1,51 @@
+"""``benchmarks/fit_one_pair.py``: one synthetic pair, fixed or resampled points, every model it names."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "fit_one_pair.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("fit_one_pair", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_pair_is_seeded_and_shaped_as_documented():
+    script = _script()
+    a1, b1 = script.synthetic_pair(500, torch.Generator().manual_seed(3))
+    a2, b2 = script.synthetic_pair(500, torch.Generator().manual_seed(3))
+    assert torch.equal(a1, a2) and torch.equal(b1, b2) and a1.shape == b1.shape == (500, 3)
+    assert 0.0 <= float(a1[:, 2].min()) and float(a1[:, 2].max()) <= 0.1 + 1e-6  # the mug: 10 cm tall
+    assert float(b1[:, 2].max()) <= 0.3 + 1e-6 and float(b1[:, 2].max()) > 0.25  # the pole: 30 cm
+
+
+def test_writes_one_row_per_model_and_sampling(tmp_path, capsys):
+    out = tmp_path / "fit.json"
+    args = ["--models", "semcorr_vn", "--steps", "3", "--num-points", "32", "--pool", "64", "--eval-draws", "2",
+            "--model-kwargs", json.dumps({"semcorr_vn": {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 4,
+                                                         "edge_pool": 16, "ff_dim": 16}}), "--out", str(out)]
+    assert _script().main(args) == 0
+    report = json.loads(out.read_text())
+    assert [(r["model"], r["sampling"]) for r in report["results"]] == [("semcorr_vn", "fixed"),
+                                                                         ("semcorr_vn", "resampled")]
+    for r in report["results"]:
+        assert math.isfinite(r["final_loss"]) and 0.0 <= r["rot_err_deg_median"] <= 180.0
+        assert r["trans_err_mm_median"] >= 0.0 and r["model_kwargs"]["emb_dim"] == 16
+    assert "resampled" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bad", [["--steps", "0"], ["--num-points", "64", "--pool", "32"]])
+def test_bad_arguments_exit_with_usage(bad):
+    with pytest.raises(SystemExit) as err:
+        _script().main(bad)
+    assert err.value.code == 2
