@@ -32,10 +32,11 @@ CONFIGS = {
     "normals": {**SMALL, "normals_k": 8, "normals_pool": 64},
     "pointwise_normals": {**SMALL, "edge_k": 0, "normals_k": 8, "normals_pool": 64},
     "two_embedders": {**SMALL, "shared_embedder": False, "vector_norm": False},
+    "point_frames": {**SMALL, "invariant_frame": "point"},
     "default": {},
 }
 TOL64 = (1e-4, 1e-5)  # rad, m
-TOL32 = (1e-3, 1e-4)
+TOL32 = (1e-3, 1e-3)  # float32: the object frame's Gram–Schmidt, trained, measured 1.5e-4 rad, 1.6e-4 m at 1.2 m
 
 
 # ---------------------------------------------------------------- helpers
@@ -167,7 +168,8 @@ def test_config_round_trip_and_validation():
     torch.testing.assert_close(rebuilt(pa, fa, pb, fb).T_pred, model(pa, fa, pb, fb).T_pred)
     for bad, match in [({"normals_k": 2}, "normals_k"), ({"edge_k": 1}, "edge_k"), ({"edge_k": 8, "edge_pool": 4}, "edge_pool"),
                        ({"emb_dim": 30, "heads": 4}, "heads"), ({"vn_widths": []}, "vn_widths"),
-                       ({"negative_slope": 1.0}, "negative_slope"), ({"feature_dim": -1}, "feature_dim")]:
+                       ({"negative_slope": 1.0}, "negative_slope"), ({"feature_dim": -1}, "feature_dim"),
+                       ({"invariant_frame": "global"}, "invariant_frame")]:
         with pytest.raises(ValueError, match=match):
             create_model("semcorr_vn", **{"feature_dim": C, **bad})
     with pytest.raises(ValueError, match="feature_dim=4"):
@@ -199,6 +201,20 @@ def test_vn_layers_are_equivariant_and_the_invariant_layer_invariant():
     torch.testing.assert_close(edge(x @ R.T, rows, idx), edge(x, rows, idx) @ R.T, atol=1e-12, rtol=0)
     inv = L.VNInvariant(5).double()
     torch.testing.assert_close(inv(x @ R.T), inv(x), atol=1e-12, rtol=0)
+    obj = L.VNObjectFrameInvariant(5).double()
+    frame = obj.frame(x)
+    torch.testing.assert_close(obj.frame(x @ R.T), frame @ R.T, atol=1e-12, rtol=0)  # the frame turns along
+    torch.testing.assert_close(frame @ frame.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand(2, 1, 3, 3),
+                               atol=1e-8, rtol=0)  # orthonormal (up to the eps² inside the norms)
+    assert torch.allclose(torch.linalg.det(frame), torch.ones(2, 1, dtype=torch.float64))  # right-handed
+    torch.testing.assert_close(obj(x @ R.T, pos.unsqueeze(-2) @ R.T), obj(x, pos.unsqueeze(-2)), atol=1e-12, rtol=0)
+    assert obj(x, pos.unsqueeze(-2)).shape == (2, 20, 3 * 6)
+    zero = torch.zeros(1, 4, 5, 3, dtype=torch.float64, requires_grad=True)  # no features at all: finite
+    (obj(zero).sum() + obj.frame(zero).sum()).backward()
+    assert torch.isfinite(obj.frame(zero)).all() and torch.isfinite(zero.grad).all()
+    # a proper rotation, not a reflection: a mirror image changes the invariants (the third axis flips)
+    M = torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=torch.float64))
+    assert (obj(x @ M) - obj(x)).abs().max() > 1e-3
     # the edge convolution's factorised form is the direct VN-DGCNN form, and the leaky ReLU Deng et al.'s
     nb = x[:, rows][torch.arange(2)[:, None, None], idx]
     centre = x.unsqueeze(2).expand_as(nb)
@@ -270,11 +286,13 @@ class FlatLinear(torch.nn.Module):
         return self.lin(x.flatten(-2)).unflatten(-1, (self.c_out, 3))
 
 
-@pytest.mark.parametrize("where", ["embed_a.layers.0.linear", "embed_a.invariant.frame", "residual_vectors_b"])
-def test_a_non_equivariant_layer_breaks_the_equivariance_tests(where, monkeypatch):
+@pytest.mark.parametrize("where, frames", [("embed_a.layers.0.linear", "object"),
+                                           ("embed_a.invariant.frame_context", "object"),
+                                           ("embed_a.invariant.frame", "point"), ("residual_vectors_b", "object")])
+def test_a_non_equivariant_layer_breaks_the_equivariance_tests(where, frames, monkeypatch):
     """The tests can fail: with one VN linear map replaced by a plain linear map of the xyz coordinates,
     the rotation errors exceed the tolerance by far (translations stay exact: everything is centred)."""
-    model = build(**SMALL).double().eval()
+    model = build(**SMALL, invariant_frame=frames).double().eval()
     parent_name, _, attr = where.rpartition(".")
     parent = model.get_submodule(parent_name) if parent_name else model
     monkeypatch.setattr(parent, attr, FlatLinear(getattr(parent, attr)).double())

@@ -131,8 +131,9 @@ class Profile:
         "semcorr": {"emb_dim": 128, "ff_dim": 256},
         #: measured on the 2-core CPU (loaded): 1.46× the ms/step of semcorr's profile
         "taxpose": {"emb_dim": 128, "edge_widths": [32, 32, 64], "k": 10, "ff_dim": 256},
-        #: the plugin's defaults are its CPU profile (0.78× semcorr's ms/step, idle: docs/equivariant-model.md)
-        "semcorr_vn": {},
+        #: the plugin's defaults are its CPU profile (docs/equivariant-model.md); the invariant frame named, so the
+        #: checkpoints of the per-point frames (the first version) are not reused
+        "semcorr_vn": {"invariant_frame": "object"},
     })
 
     def model_backbone(self) -> tuple[str, dict]:

@@ -27,8 +27,12 @@ moving A alone by ``R̂`` gives ``T' = T R̂⁻¹``; moving B alone gives ``T' =
 **What it is not.** The per-point features ``F`` are assumed invariant (semantic descriptors of the
 surface, not of the camera view): features that change with the viewpoint break the argument. The k-NN
 graphs (edges, normals) are rotation-invariant only up to float ties between equidistant neighbours.
-Nothing uses cross products, so the descriptors are invariant to reflections as well: mirror-image objects
-look alike to the attention (handedness only enters through the proper rotation that Procrustes returns).
+With ``invariant_frame="object"`` (the default) the invariant layer gives the coordinates of each point's
+vector features and of its centred position in one orthonormal right-handed frame per object (Gram–Schmidt
+of two combinations of the object's mean features, third axis their cross product): stable under a new draw
+of the object's points, and invariant to rotations but not to reflections, so mirror-image points differ.
+With ``"point"`` (a frame per point from its own features and the object's mean; no cross product) the
+descriptors are invariant to reflections as well: mirror-image objects look alike to the attention.
 The per-object vector normalisation (``vector_norm``, on by default) also makes the descriptors blind to
 the objects' overall scale; the residual vectors keep the metric scale (they include the raw centred
 positions and normals). Equivariance is exact only where Procrustes is well posed. When ``src`` or ``tgt``
@@ -55,6 +59,7 @@ from semcorr_plugins.models.vn_layers import (
     VNInvariant,
     VNLinear,
     VNLinearLeakyReLU,
+    VNObjectFrameInvariant,
     VNObjectNorm,
     VNScalarGate,
     knn_rows,
@@ -98,10 +103,12 @@ class VNEmbedder(nn.Module):
         feature_gates: bool,
         vector_norm: bool,
         normalize_embedding: bool,
+        invariant_frame: str = "object",
         eps: float = EPS,
     ) -> None:
         super().__init__()
         self.edge_k, self.edge_pool, self.normalize_embedding = edge_k, edge_pool, normalize_embedding
+        self.invariant_frame = invariant_frame
         self.first = (VNEdgeConv(in_channels, widths[0], negative_slope, eps) if edge_k
                       else VNLinearLeakyReLU(in_channels, widths[0], negative_slope, eps))
         self.layers = nn.ModuleList(VNContextLinearLeakyReLU(w_in, w_out, negative_slope, eps)
@@ -109,8 +116,13 @@ class VNEmbedder(nn.Module):
         gated = feature_gates and feature_dim > 0
         self.gates = nn.ModuleList(VNScalarGate(feature_dim, w) for w in widths) if gated else None
         self.norms = nn.ModuleList(VNObjectNorm(w, eps) for w in widths) if vector_norm else None
-        self.invariant = VNInvariant(widths[-1])
-        self.descriptor = mlp([3 * widths[-1] + feature_dim, emb_dim, emb_dim])
+        if invariant_frame == "object":  # coordinates of [h, x] in one frame per object
+            self.invariant = VNObjectFrameInvariant(widths[-1], eps)
+            n_inv = 3 * (widths[-1] + in_channels)
+        else:  # "point": inner products with a frame per point
+            self.invariant = VNInvariant(widths[-1])
+            n_inv = 3 * widths[-1]
+        self.descriptor = mlp([n_inv + feature_dim, emb_dim, emb_dim])
 
     def _post(self, i: int, h: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         if self.gates is not None:
@@ -128,7 +140,8 @@ class VNEmbedder(nn.Module):
         h = self._post(0, h, feats)
         for i, layer in enumerate(self.layers, start=1):
             h = self._post(i, layer(h), feats)
-        psi = self.descriptor(torch.cat([self.invariant(h), feats], dim=-1))
+        inv = self.invariant(h, x) if self.invariant_frame == "object" else self.invariant(h)
+        psi = self.descriptor(torch.cat([inv, feats], dim=-1))
         if self.normalize_embedding:  # sqrt(var + ε²): finite gradient for a constant channel (N = 1)
             psi = psi - psi.mean(dim=1, keepdim=True)
             psi = psi * torch.rsqrt(psi.square().mean(dim=1, keepdim=True) + 1e-10)
@@ -151,6 +164,9 @@ class VNCrossPoseModel(CrossPoseModel):
     layer. ``normalize_embedding``: standardise each descriptor channel over the object's points.
     ``shared_embedder``: one embedder for both objects. ``normals_k``/``normals_pool``: as the semcorr model,
     each point's outward normal (:func:`~semcorr.geometry.local_normals`) as a second input vector.
+    ``invariant_frame``: ``"object"`` (default) — descriptors are coordinates in one frame per object, stable
+    when the object's points are drawn anew; ``"point"`` — inner products with a frame per point (the first
+    version; its descriptors change with the draw: docs/equivariant-model.md).
 
     The defaults are sized for CPU training at the semcorr CPU profile's cost (256 points per object,
     batch 8): 64-wide descriptors and pointers with 2 heads (the attention's per-head softmax is most of a
@@ -183,6 +199,7 @@ class VNCrossPoseModel(CrossPoseModel):
         shared_embedder: bool = True,
         normals_k: int = 0,
         normals_pool: int = 256,
+        invariant_frame: str = "object",
     ) -> None:
         super().__init__()
         name = "VNCrossPoseModel"
@@ -209,6 +226,8 @@ class VNCrossPoseModel(CrossPoseModel):
             raise ValueError(f"{name}: negative_slope must be in [0, 1), got {negative_slope}")
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"{name}: dropout must be in [0, 1), got {dropout}")
+        if invariant_frame not in ("object", "point"):
+            raise ValueError(f"{name}: invariant_frame must be 'object' or 'point', got {invariant_frame!r}")
         self.feature_dim = int(feature_dim)
         self._config = dict(
             feature_dim=self.feature_dim,
@@ -228,12 +247,13 @@ class VNCrossPoseModel(CrossPoseModel):
             shared_embedder=bool(shared_embedder),
             normals_k=int(normals_k),
             normals_pool=int(normals_pool),
+            invariant_frame=str(invariant_frame),
         )
         c0 = 2 if normals_k else 1  # input vectors per point: centred position (+ normal)
 
         def embedder() -> VNEmbedder:
             return VNEmbedder(self.feature_dim, c0, emb_dim, vn_widths, edge_k, edge_pool, negative_slope,
-                              feature_gates, vector_norm, normalize_embedding)
+                              feature_gates, vector_norm, normalize_embedding, invariant_frame)
 
         self.embed_a = embedder()
         self.embed_b = self.embed_a if shared_embedder else embedder()

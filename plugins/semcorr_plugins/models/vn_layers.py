@@ -13,8 +13,9 @@ xyz). With ``R`` a rotation acting on the last axis (``x → x Rᵀ``), every la
   keep; :class:`VNContextLinearLeakyReLU` over the whole object).
 
 :class:`VNInvariant` turns vector features into rotation-invariant scalars (inner products with a frame of
-vectors computed from the same features). No cross product is used anywhere, so the layers are in fact
-O(3)-equivariant (reflections included). Divisions and normalisations carry an ``eps`` guard, so all-zero
+vectors computed from the same features), :class:`VNObjectFrameInvariant` likewise with one orthonormal,
+right-handed frame per object. Only the latter uses a cross product (for its third axis), so it is
+SO(3)- but not reflection-invariant; every other layer is O(3)-equivariant (reflections included). Divisions and normalisations carry an ``eps`` guard, so all-zero
 features (the centred positions of a single point) give zeros, never NaN, and finite gradients.
 """
 
@@ -209,3 +210,42 @@ class VNInvariant(nn.Module):
         # <x_c, z_k> = Σ_i x_{c,i} z_{k,i}: three broadcast products (faster on CPU than many 3 × 3 bmm's)
         inv = sum(x[..., i : i + 1] * z[..., i].unsqueeze(-2) for i in range(3))  # (B, N, C, 3)
         return inv.flatten(-2)  # (B, N, 3C)
+
+
+def orthonormal_frame(v: torch.Tensor, eps: float = EPS) -> torch.Tensor:
+    """Gram–Schmidt on two vectors, third axis their cross product: ``v`` (…, 2, 3) → a right-handed frame
+    (…, 3, 3) whose rows are the axes. Equivariant under rotations (``v Rᵀ → frame Rᵀ``), not under
+    reflections (the cross product flips). Norms are ``sqrt(|·|² + eps²)``: a vanishing or parallel input
+    gives short (not NaN) axes and finite gradients."""
+    a, b = v[..., 0, :], v[..., 1, :]
+    e1 = a * torch.rsqrt(a.square().sum(-1, keepdim=True) + eps * eps)
+    u = b - (b * e1).sum(-1, keepdim=True) * e1
+    e2 = u * torch.rsqrt(u.square().sum(-1, keepdim=True) + eps * eps)
+    return torch.stack([e1, e2, torch.cross(e1, e2, dim=-1)], dim=-2)
+
+
+class VNObjectFrameInvariant(nn.Module):
+    """Invariant layer with one frame per object: two vectors ``VNLinear(mean_n x)`` made an orthonormal
+    right-handed frame ``z`` (:func:`orthonormal_frame`, (B, 1, 3, 3)), and the coordinates of every channel
+    of every point in it, ``<x_c, z_k>`` (with ``extra``, e.g. the exact centred positions, appended as
+    channels). The frame is an average over all the object's points, so it barely changes with which points
+    of the surface were drawn, unlike a frame built from each point's own features (:class:`VNInvariant`).
+
+    ``forward(x (B, N, C, 3), extra (B, N, E, 3) | None)`` → ``(B, N, 3 (C + E))`` rotation-invariant scalars
+    (homogeneous of degree 1 in ``x`` and ``extra``).
+    """
+
+    def __init__(self, channels: int, eps: float = EPS) -> None:
+        super().__init__()
+        self.frame_context = VNLinear(channels, 2)
+        self.eps = eps
+
+    def frame(self, x: torch.Tensor) -> torch.Tensor:
+        """The object's frame (B, 1, 3, 3) from its features ``x`` (B, N, C, 3)."""
+        return orthonormal_frame(self.frame_context(x.mean(dim=1, keepdim=True)), self.eps)
+
+    def forward(self, x: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        z = self.frame(x)
+        v = x if extra is None else torch.cat([x, extra], dim=-2)
+        inv = sum(v[..., i : i + 1] * z[..., i].unsqueeze(-2) for i in range(3))  # (B, N, C + E, 3)
+        return inv.flatten(-2)
