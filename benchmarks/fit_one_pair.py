@@ -16,7 +16,9 @@ of A. Two ways of feeding it, one row each per model (``--sampling``):
 Each model is trained with the real training step (:class:`semcorr.model.module.CrossPoseModule`: its
 input normalisation and the paper's losses, Adam at ``--lr``), from seed ``--seed``, with the bench's CPU
 profile of model arguments unless ``--model-kwargs`` gives others. Errors: rotation (geodesic, degrees)
-and A's centroid at the goal (mm), medians over the evaluation draws.
+and A's centroid at the goal (mm), medians over the evaluation draws. For ``semcorr_vn`` with one invariant
+frame per object, also the frame's spread: the median angle between A's frame in one evaluation draw and
+in the others (the frames of a fixed input are identical).
 """
 
 from __future__ import annotations
@@ -87,11 +89,30 @@ def fit(name: str, model_kwargs: dict[str, Any], sampling: str, args: argparse.N
         test = batch(sampling == "resampled", args.eval_draws)
         _, T_pred, T_gt = module._step(test)
         rot, trans_mm = module.pose_errors(T_pred, T_gt, test["points_a"])
+        spread = frame_spread_deg(module, test)
     tail = losses[-max(1, args.steps // 10):]
     return {"model": name, "sampling": sampling, "model_kwargs": model_kwargs,
             "parameters": sum(p.numel() for p in module.model.parameters()),
             "final_loss": sum(tail) / len(tail), "rot_err_deg_median": float(rot.median()),
-            "trans_err_mm_median": float(trans_mm.median()), "seconds": seconds}
+            "trans_err_mm_median": float(trans_mm.median()), "frame_spread_deg": spread, "seconds": seconds}
+
+
+def frame_spread_deg(module, batch: dict[str, torch.Tensor]) -> float | None:
+    """For a ``semcorr_vn`` model with one invariant frame per object: the median angle (degrees) between A's
+    frame in the first evaluation draw and in each other one (0 = the frame ignores the draw, as the
+    equivariance argument needs nothing else; the pair does not move). None for other models."""
+    from semcorr_plugins.models.vn_layers import VNObjectFrameInvariant
+
+    invariant = getattr(getattr(module.model, "embed_a", None), "invariant", None)
+    if not isinstance(invariant, VNObjectFrameInvariant) or batch["points_a"].shape[0] < 2:
+        return None
+    size = batch["points_a"].shape[0]
+    pa, _, _ = module._normalise(batch["points_a"], batch["points_b"], module._up(batch["up"], size))
+    embedding, _ = module.model.embed(pa, batch["feats_a"], "a")
+    z = invariant.frame(embedding.vectors)[:, 0]  # (draws, 3, 3), rows the axes
+    R = z[:1].transpose(-1, -2) @ z[1:]
+    cos = ((R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1.0, 1.0)
+    return float(torch.rad2deg(torch.arccos(cos)).median())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,16 +146,18 @@ def main(argv: list[str] | None = None) -> int:
     results = [fit(name, dict(args.model_kwargs.get(name, {})), sampling, args)
                for name in args.models for sampling in args.sampling]
     table = Table(title=f"one pair, {args.steps} steps, batch {args.batch_size} × {args.num_points} points, lr {args.lr:g}")
-    for col in ("model", "params", "sampling", "final loss", "rot err (°)", "trans err (mm)", "train s"):
+    for col in ("model", "params", "sampling", "final loss", "rot err (°)", "trans err (mm)", "frame spread (°)", "train s"):
         table.add_column(col, justify="right")
     for r in results:
         table.add_row(r["model"], f"{r['parameters']:,}", r["sampling"], f"{r['final_loss']:.2f}",
-                      f"{r['rot_err_deg_median']:.1f}", f"{r['trans_err_mm_median']:.1f}", f"{r['seconds']:.0f}")
-    Console().print(table)
+                      f"{r['rot_err_deg_median']:.1f}", f"{r['trans_err_mm_median']:.1f}",
+                      "–" if r["frame_spread_deg"] is None else f"{r['frame_spread_deg']:.1f}", f"{r['seconds']:.0f}")
+    console = Console(width=max(120, Console().width))  # every column whole, also in a log
+    console.print(table)
     machine = {"cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
                "processor": platform.processor() or platform.machine(), "torch": torch.__version__}
-    Console().print(f"machine: {machine}")
+    console.print(f"machine: {machine}")
     if args.out:
         settings = {k: v for k, v in vars(args).items() if k != "out"}
         atomic_write_text(args.out, json.dumps({"settings": settings, "machine": machine, "results": results}, indent=2))

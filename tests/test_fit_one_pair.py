@@ -41,7 +41,20 @@ def test_writes_one_row_per_model_and_sampling(tmp_path, capsys):
     for r in report["results"]:
         assert math.isfinite(r["final_loss"]) and 0.0 <= r["rot_err_deg_median"] <= 180.0
         assert r["trans_err_mm_median"] >= 0.0 and r["model_kwargs"]["emb_dim"] == 16
+    fixed, resampled = report["results"]
+    assert fixed["frame_spread_deg"] < 0.1  # the same points give the same frame
+    assert resampled["frame_spread_deg"] > fixed["frame_spread_deg"]  # a new draw moves it (untrained)
     assert "resampled" in capsys.readouterr().out
+
+
+def test_frame_spread_is_only_reported_for_object_frames(tmp_path):
+    out = tmp_path / "fit.json"
+    small = {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 4, "edge_pool": 16, "ff_dim": 16}
+    args = ["--models", "semcorr_vn", "--sampling", "fixed", "--steps", "1", "--num-points", "32", "--pool", "64",
+            "--eval-draws", "2", "--model-kwargs", json.dumps({"semcorr_vn": {**small, "invariant_frame": "point"}}),
+            "--out", str(out)]
+    assert _script().main(args) == 0
+    assert json.loads(out.read_text())["results"][0]["frame_spread_deg"] is None
 
 
 @pytest.mark.parametrize("bad", [["--steps", "0"], ["--num-points", "64", "--pool", "32"]])

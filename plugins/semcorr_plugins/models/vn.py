@@ -29,8 +29,9 @@ surface, not of the camera view): features that change with the viewpoint break 
 graphs (edges, normals) are rotation-invariant only up to float ties between equidistant neighbours.
 With ``invariant_frame="object"`` (the default) the invariant layer gives the coordinates of each point's
 vector features and of its centred position in one orthonormal right-handed frame per object (Gram–Schmidt
-of two combinations of the object's mean features, third axis their cross product): stable under a new draw
-of the object's points, and invariant to rotations but not to reflections, so mirror-image points differ.
+of two combinations of the object's mean features, third axis their cross product): invariant to rotations
+but not to reflections, so mirror-image points differ; it fits a pair whose points are drawn anew better
+than ``"point"`` (docs/equivariant-model.md), though the frame itself still turns with the draw.
 With ``"point"`` (a frame per point from its own features and the object's mean; no cross product) the
 descriptors are invariant to reflections as well: mirror-image objects look alike to the attention.
 The per-object vector normalisation (``vector_norm``, on by default) also makes the descriptors blind to
@@ -164,9 +165,9 @@ class VNCrossPoseModel(CrossPoseModel):
     layer. ``normalize_embedding``: standardise each descriptor channel over the object's points.
     ``shared_embedder``: one embedder for both objects. ``normals_k``/``normals_pool``: as the semcorr model,
     each point's outward normal (:func:`~semcorr.geometry.local_normals`) as a second input vector.
-    ``invariant_frame``: ``"object"`` (default) — descriptors are coordinates in one frame per object, stable
-    when the object's points are drawn anew; ``"point"`` — inner products with a frame per point (the first
-    version; its descriptors change with the draw: docs/equivariant-model.md).
+    ``invariant_frame``: ``"object"`` (default) — descriptors are coordinates in one frame per object (the
+    better fit when the points are drawn anew); ``"point"`` — inner products with a frame per point (the
+    first version: docs/equivariant-model.md).
 
     The defaults are sized for CPU training at the semcorr CPU profile's cost (256 points per object,
     batch 8): 64-wide descriptors and pointers with 2 heads (the attention's per-head softmax is most of a

@@ -228,8 +228,9 @@ class VNObjectFrameInvariant(nn.Module):
     """Invariant layer with one frame per object: two vectors ``VNLinear(mean_n x)`` made an orthonormal
     right-handed frame ``z`` (:func:`orthonormal_frame`, (B, 1, 3, 3)), and the coordinates of every channel
     of every point in it, ``<x_c, z_k>`` (with ``extra``, e.g. the exact centred positions, appended as
-    channels). The frame is an average over all the object's points, so it barely changes with which points
-    of the surface were drawn, unlike a frame built from each point's own features (:class:`VNInvariant`).
+    channels). The frame comes from an average over all the object's points, not from each point's own
+    features (:class:`VNInvariant`); on a nearly symmetric object that average is small, and its direction
+    can still change with which points were drawn (docs/equivariant-model.md).
 
     ``forward(x (B, N, C, 3), extra (B, N, E, 3) | None)`` → ``(B, N, 3 (C + E))`` rotation-invariant scalars
     (homogeneous of degree 1 in ``x`` and ``extra``).
