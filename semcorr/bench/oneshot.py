@@ -131,17 +131,6 @@ def scene_goal_world(scene, T_goal_from_observed: np.ndarray) -> np.ndarray:
     return T_wc @ T_goal_from_observed @ np.linalg.inv(T_wc) @ T_w_obs
 
 
-def pour_score(scene, T_goal_from_observed: np.ndarray, asset_cache=None):
-    """Pouring success (fraction of balls that land in the target) of the manipulator moved by
-    ``T_goal_from_observed`` (camera frame) in simulated ``scene``."""
-    from semcorr.sim import asset_from_meta, evaluate_pour
-
-    mug_a = asset_from_meta(scene.meta["asset_a"], asset_cache)
-    mug_b = asset_from_meta(scene.meta["asset_b"], asset_cache)
-    return evaluate_pour(mug_a, mug_b, scene_goal_world(scene, T_goal_from_observed),
-                         np.asarray(scene.meta["T_world_from_b"], float))
-
-
 def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = None, asset_cache=None) -> dict:
     """Task geometry of a simulated scene's prediction, for failure analysis: Mug-Pour, where the moved
     manipulator's mouth and tilt end up against the oracle's (:func:`semcorr.sim.oracle.pour_pose_error`);
@@ -235,7 +224,7 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     from semcorr.model.demo_data import training_pair
     from semcorr.perception.io import save_demonstration, save_scene
     from semcorr.perception.pipeline import cloud_from_scene, process_demonstration
-    from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
+    from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_task, create_tracker
     from semcorr.sim import DemoConfig, generate_mugs, make_pour_demo, make_pour_scene
 
     t_start = time.perf_counter()
@@ -291,8 +280,9 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
         f"{' + refine' if cfg.refine else ''}", t0)
 
     t0 = time.perf_counter()
-    result = pour_score(scene, prediction.T_goal_from_observed)
-    oracle = pour_score(scene, observed_to_oracle_goal(scene))
+    task = create_task("mug-pour")  # its physical check: the fraction of balls poured
+    result = task.evaluate(scene, prediction.T_goal_from_observed)
+    oracle = task.evaluate(scene, observed_to_oracle_goal(scene))
     lap("pouring simulation", t0)
 
     line = (f"one-shot Mug-Pour on novel mugs: {100 * result.success:.0f}% of balls poured "

@@ -22,12 +22,6 @@ def _mugs(family: str, n: int) -> list[Any]:
     return generate_mugs(family, n, seed=0) if family in FAMILIES else user_objects_from_file(family)
 
 
-def _scene_goal_world(scene, T_goal_from_observed: np.ndarray) -> np.ndarray:
-    from semcorr.bench.oneshot import scene_goal_world
-
-    return scene_goal_world(scene, np.asarray(T_goal_from_observed, float))
-
-
 class _SimTask(Task):
     """What both mug tasks share: the :mod:`semcorr.sim` functions named by ``_sim_names`` (demonstration,
     scene, evaluator), called with the task's :class:`semcorr.sim.DemoConfig` (``_sim``)."""
@@ -50,10 +44,11 @@ class _SimTask(Task):
         return self._fn(1)(a, b, seed=seed, config=self._sim(setting))
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
+        from semcorr.bench.oneshot import scene_goal_world
         from semcorr.sim import asset_from_meta
 
         return self._fn(2)(asset_from_meta(scene.meta["asset_a"]), asset_from_meta(scene.meta["asset_b"]),
-                           _scene_goal_world(scene, T_goal_from_observed),
+                           scene_goal_world(scene, np.asarray(T_goal_from_observed, float)),
                            np.asarray(scene.meta["T_world_from_b"], float))
 
 
