@@ -21,7 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from semcorr.bench.mug import METHODS, plot_success
+from semcorr.bench.methods import METHODS
+from semcorr.bench.report import plot_success
 from semcorr.paths import atomic_write_text
 
 #: the fields of results.json that are not settings: the outcomes, the threshold itself, and the training

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.model_kwargs is None:
-        from semcorr.bench.mug import Profile
+        from semcorr.bench.methods import Profile
 
         args.model_kwargs = Profile().model_kwargs
 

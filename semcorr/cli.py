@@ -29,7 +29,7 @@ BENCHMARKS: dict[str, tuple[str, str]] = {
                       "prediction speed of semcorr predict, per stage, idle and under load"),
 }
 #: ``semcorr bench TASK`` for every ``semcorr.tasks`` plugin: the task benchmark (success vs shots in PyBullet)
-TASK_BENCH = "semcorr.bench.mug:main"
+TASK_BENCH = "semcorr.bench.command:main"
 
 TOP_HELP = """usage: semcorr <command> [options]
 

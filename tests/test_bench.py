@@ -8,7 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from semcorr.bench.mug import METHODS, summarise, train_indices
+from semcorr.bench.config import train_indices
+from semcorr.bench.methods import METHODS
+from semcorr.bench.report import summarise
 from semcorr.cli import main
 
 
@@ -197,11 +199,11 @@ def test_bad_jobs_and_reestimate_are_clear_errors(tmp_path, capsys):
 def test_scale_augment_is_a_training_setting_absent_when_off(tmp_path):
     """``--scale-augment A`` retrains (it joins the train key, so no earlier checkpoint is reused) and is named
     in the report; off, the keys are those of a run without the option, so earlier records stay valid."""
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    off, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0"])
-    on, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0.25"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    off, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0"])
+    on, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--scale-augment", "0.25"])
     assert plain.train_key("semcorr-whole") == off.train_key("semcorr-whole")
     assert "scale_augment" not in plain.train_key("semcorr-whole")
     assert on.train_key("semcorr-whole") == {**plain.train_key("semcorr-whole"), "scale_augment": 0.25}
@@ -211,29 +213,31 @@ def test_scale_augment_is_a_training_setting_absent_when_off(tmp_path):
 def test_normals_is_a_setting_of_our_model_only(tmp_path):
     """``--normals K`` gives our model's embedder normal inputs: it retrains the methods of our model (their
     model kwargs change), leaves TAX-Pose's key alone, and is named in the report; 0 is the run without it."""
-    from semcorr.bench.mug import _normals_text, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.report import _normals_text
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    off, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "0"])
-    on, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "12"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    off, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "0"])
+    on, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--normals", "12"])
     for method in ("semcorr-whole", "semcorr", "taxpose"):
         assert plain.train_key(method) == off.train_key(method)
     assert on.train_key("taxpose") == plain.train_key("taxpose")
     assert on.train_key("semcorr-whole")["model_kwargs"] == {**plain.train_key("semcorr-whole")["model_kwargs"],
                                                              "normals_k": 12}
     assert _normals_text(plain) == "" and "12 neighbours" in _normals_text(on)
-    assert "normals_k" not in _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
+    assert "normals_k" not in parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])[0].profile.model_kwargs["semcorr"]
 
 
 def test_feature_image_is_a_training_setting_of_the_feature_methods_only(tmp_path):
     """``--feature-image shaded`` retrains the methods with features on the shaded_depth backbone around the
     profile's (recorded in the checkpoint's hparams, so `semcorr predict` rebuilds it), leaves the geometry-only
     methods and the part matcher's key alone (their records stay valid) and is named in the report."""
-    from semcorr.bench.mug import _feature_image_text, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.report import _feature_image_text
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    rgb, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "rgb"])
-    shaded, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "shaded"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    rgb, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "rgb"])
+    shaded, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--feature-image", "shaded"])
     for method in METHODS:
         assert plain.run_key(method) == rgb.run_key(method)
     for method in ("semcorr-nosem", "taxpose", "semcorr-whole"):
@@ -246,18 +250,19 @@ def test_feature_image_is_a_training_setting_of_the_feature_methods_only(tmp_pat
                                                                     "backbone_kwargs": "x"}
     assert _feature_image_text(plain) == "" and "shaded depth" in _feature_image_text(shaded)
     with pytest.raises(SystemExit):
-        _parse("mug-pour", ["--out", str(tmp_path), "--feature-image", "depth"])
+        parse("mug-pour", ["--out", str(tmp_path), "--feature-image", "depth"])
 
 
 def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
     """``--yaw-frame layout`` retrains every method (its training key changes), reaches the trained module and is
     named in the report; the default leaves every key as it was."""
-    from semcorr.bench.mug import _parse, _yaw_frame_text
+    from semcorr.bench.command import parse
+    from semcorr.bench.report import _yaw_frame_text
     from semcorr.bench.oneshot import OneShotConfig, fit_pairs
     from semcorr.model.synthetic import make_synthetic_pair
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    layout, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--yaw-frame", "layout"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    layout, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--yaw-frame", "layout"])
     assert plain.profile.yaw_frame == "none" and _yaw_frame_text(plain) == ""
     for method in ("semcorr", "semcorr-whole", "taxpose"):
         assert "yaw_frame" not in plain.train_key(method)
@@ -269,7 +274,7 @@ def test_yaw_frame_is_a_training_setting_of_every_method(tmp_path):
                                                 yaw_frame="layout"), tmp_path / "run")
     assert module.hparams.yaw_frame == "layout"
     with pytest.raises(SystemExit):
-        _parse("mug-pour", ["--out", str(tmp_path), "--yaw-frame", "camera"])
+        parse("mug-pour", ["--out", str(tmp_path), "--yaw-frame", "camera"])
     with pytest.raises(ValueError, match="yaw_frame must be one of"):
         OneShotConfig(yaw_frame="camera")
 
@@ -278,11 +283,13 @@ def test_d_thres_sets_every_region_of_interaction(tmp_path, capsys):
     """``--d-thres M`` is the contact threshold of the regions (eq 3): it retrains the methods (training key),
     widens the demonstration's regions and the oracle's, and is named in the report; the default leaves every
     key as it was; a threshold that is not a positive distance fails with the flag's name."""
-    from semcorr.bench.mug import Workspace, _d_thres_text, _parse, main
+    from semcorr.bench.command import main, parse
+    from semcorr.bench.report import _d_thres_text
+    from semcorr.bench.workspace import Workspace
     from semcorr.defaults import DEFAULT_D_THRES
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    wide, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--d-thres", "0.06"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    wide, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--d-thres", "0.06"])
     assert plain.d_thres == DEFAULT_D_THRES and _d_thres_text(plain) == ""
     assert plain.train_key("semcorr")["roi"][1] == DEFAULT_D_THRES  # the key earlier records were written with
     for method in ("semcorr", "semcorr-nosem", "taxpose-roi"):
@@ -306,17 +313,20 @@ def test_d_thres_sets_every_region_of_interaction(tmp_path, capsys):
 def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
     """``--pour-approach toward_manipulator`` changes the demonstrated goal (and so every method's training key
     and the oracle), not the first frame; the default leaves every key as it was and the report silent."""
-    from semcorr.bench.mug import BenchConfig, Workspace, _parse, _pour_text
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import BenchConfig
+    from semcorr.bench.workspace import Workspace
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    toward, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-approach",
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    toward, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--pour-approach",
                                     "toward_manipulator"])
-    assert plain.pour_approach == "away_from_handle" and plain.pour_key() == {} and _pour_text(plain) == ""
+    assert plain.task_plugin().pour_approach == "away_from_handle" and plain.task_key() == {}
+    assert plain.task_plugin().describe() == ""
     for method in ("semcorr", "semcorr-whole", "taxpose"):
         assert "pour_approach" not in plain.train_key(method)
         assert toward.train_key(method) == {**plain.train_key(method), "pour_approach": "toward_manipulator"}
         assert toward.run_key(method)["pour_approach"] == "toward_manipulator"
-    assert "towards the manipulator" in _pour_text(toward)
+    assert "towards the manipulator" in toward.task_plugin().describe()
     demos = [Workspace(cfg, tmp_path / name).demo(0) for cfg, name in ((plain, "a"), (toward, "b"))]
     np.testing.assert_allclose(demos[0].meta["T_world_from_a"], demos[1].meta["T_world_from_a"])
     np.testing.assert_allclose(demos[0].frames[0].depth, demos[1].frames[0].depth)
@@ -325,26 +335,30 @@ def test_pour_approach_is_a_setting_of_the_demonstrations(tmp_path):
     # towards A's start: the goal's mouth lies on the side of B that faces A's initial position
     b, a0 = np.asarray(demos[1].meta["T_world_from_b"])[:2, 3], np.asarray(demos[1].meta["T_world_from_a"])[:2, 3]
     assert (goals[1][:2, 3] - b) @ (a0 - b) > 0
-    with pytest.raises(ValueError, match="pour_approach"):
-        BenchConfig(task="mug-pour", pour_approach="sideways")
+    with pytest.raises(ValueError, match="task 'mug-pour': MugPour: pour_approach must be one of"):
+        BenchConfig(task="mug-pour", task_options={"pour_approach": "sideways"})
+    with pytest.raises(ValueError, match="task 'mug-pour'.*pour_approachh"):  # an init argument it does not take
+        BenchConfig(task="mug-pour", task_options={"pour_approachh": "toward_manipulator"})
     with pytest.raises(SystemExit):
-        _parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "sideways"])
+        parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "sideways"])
     with pytest.raises(SystemExit):  # a Mug-Pour setting only
-        _parse("mug-rack", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
+        parse("mug-rack", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
 
 
 @pytest.mark.slow
 def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     """Mug-Rack as in TAX-Pose / NDF by default: one rack with one peg at a fixed place, the pool filled
     with scenes of the mugs at their own poses; ``--rack-placement random`` moves the rack again."""
-    from semcorr.bench.mug import BenchConfig, Workspace, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import BenchConfig
+    from semcorr.bench.workspace import Workspace
 
     out = tmp_path / "rack"
     assert main(["bench", "mug-rack", "--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods",
                  "taxpose,semcorr-whole-sem,semcorr-vn-whole", "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     assert results["task"] == "mug-rack"
-    assert results["rack"] == {"n_racks": 1, "rack_pegs": 1, "rack_placement": "fixed"}
+    assert results["task_config"] == {"n_racks": 1, "rack_pegs": 1, "rack_placement": "fixed"}
     assert results["oracle"]["mean"] == 1.0  # the scripted hang works on every test pair
     assert "Racks: 1, 1 peg each, standing at a fixed place." in (out / "results.md").read_text()
     record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
@@ -365,18 +379,17 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     md = (out / "results.md").read_text()
     assert "success, near view" in md and "Per seed (% of mugs hung;" in md
 
-    cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(out), "--rack-placement", "random",
+    cfg, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(out), "--rack-placement", "random",
                                  "--racks", "2", "--rack-pegs", "0"])
-    assert (cfg.rack_placement, cfg.profile.n_racks, cfg.profile.rack_pegs) == ("random", 2, None)
+    assert cfg.task_options == {"rack_placement": "random", "n_racks": 2, "rack_pegs": None}
     ws = Workspace(cfg, tmp_path / "ws")
     assert len({r.name for _, r in ws.train_pool}) == 2
-    fixed = Workspace(BenchConfig(task="mug-rack", profile=replace(cfg.profile, n_racks=1, rack_pegs=1,
-                                                                   n_train_pairs=3)), tmp_path / "ws2")
+    fixed = Workspace(BenchConfig(task="mug-rack", profile=replace(cfg.profile, n_train_pairs=3)), tmp_path / "ws2")
     assert len(fixed.train_pool) == 3 and len({r.name for _, r in fixed.train_pool}) == 1
     poses = [np.asarray(fixed.demo(i).meta["T_world_from_b"]) for i in range(2)]
     np.testing.assert_allclose(poses[0], poses[1])
     with pytest.raises(ValueError, match="--racks"):
-        _parse("mug-rack", ["--out", str(out), "--racks", "0"])
+        parse("mug-rack", ["--out", str(out), "--racks", "0"])
 
 
 def test_training_fit_is_the_pose_error_on_the_pairs_as_given():
@@ -385,7 +398,7 @@ def test_training_fit_is_the_pose_error_on_the_pairs_as_given():
     import torch
     from scipy.spatial.transform import Rotation
 
-    from semcorr.bench.mug import training_fit
+    from semcorr.bench.run import training_fit
     from semcorr.model.data import TrainingPair
     from semcorr.model.module import CrossPoseModule
 
@@ -410,10 +423,12 @@ def test_training_fit_is_the_pose_error_on_the_pairs_as_given():
 def test_test_objects_training_gives_new_scenes_of_the_training_pairs(tmp_path):
     """``--test-objects training``: the test pool is the training family's pairs, scenes at new seeds (so
     new poses and views), a key of its own (the checkpoints are shared, the records are not)."""
-    from semcorr.bench.mug import BenchConfig, Workspace, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import BenchConfig
+    from semcorr.bench.workspace import Workspace
 
-    novel, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path)])
-    same, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--test-objects", "training"])
+    novel, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path)])
+    same, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--test-objects", "training"])
     assert (novel.test_objects, same.test_objects) == ("novel", "training")
     assert novel.train_key("semcorr-whole") == same.train_key("semcorr-whole")
     assert {k: v for k, v in same.run_key("semcorr-whole").items() if k != "test_objects"} == novel.run_key("semcorr-whole")
@@ -445,7 +460,8 @@ def _user_objects_file(folder, names=("my_cup", "my_jug"), **changes):
 def test_user_objects_are_the_test_pool(tmp_path, capsys):
     """``--test-objects FILE.json``: the user's mugs, every ordered pair for Mug-Pour (at most the profile's
     test pairs), each with the rack for Mug-Rack; scored against the oracle their geometry defines."""
-    from semcorr.bench.mug import Workspace, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.workspace import Workspace
 
     spec = _user_objects_file(tmp_path / "mine")
     data = json.loads(spec.read_text())  # the target-only mug's parts fill its cavity: warned about, once
@@ -462,13 +478,13 @@ def test_user_objects_are_the_test_pool(tmp_path, capsys):
     assert set(results["by_object"]["oracle"]["manipulandum"]) == {"my_cup", "my_jug"}
     assert results["oracle"]["mean"] > 0.8  # the oracle of the user's geometry pours
     assert "the user's mugs of" in (out / "results.md").read_text()
-    rack, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects", str(spec)])
+    rack, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects", str(spec)])
     ws = Workspace(rack, tmp_path / "r")
     assert [(a.name, b.kind) for a, b in ws.test_pool] == [("my_cup", "rack"), ("my_jug", "rack")]
     # editing the file (here: a name) gives the records a new key, so they are evaluated again
     before = rack.run_key("semcorr-whole")
     _user_objects_file(tmp_path / "mine", names=("my_cup", "my_bowl"))
-    assert _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects",
+    assert parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path / "r"), "--test-objects",
                                str(spec)])[0].run_key("semcorr-whole") != before
 
 
@@ -523,10 +539,10 @@ def test_bad_user_objects_files_are_clear_errors(tmp_path, capsys, case, message
 
 def test_quick_trains_one_shot_count_unless_shots_are_given(tmp_path, capsys):
     """``--quick``: one model per method (one seed, 1 shot); ``--shots`` still chooses; the help says so."""
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse as bench_parse
 
     def parse(*flags):
-        return _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])[0]
+        return bench_parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])[0]
 
     assert parse("--quick").shots == [1]
     assert parse("--quick", "--shots", "2", "1").shots == [1, 2]
@@ -539,13 +555,13 @@ def test_quick_trains_one_shot_count_unless_shots_are_given(tmp_path, capsys):
 
 def test_bad_flags_are_input_errors_on_one_line(tmp_path, capsys):
     """The command line's checks raise ``InputError`` (what, where, fix); ``semcorr`` prints one line, exit 2."""
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
     from semcorr.errors import InputError
 
     for flags in (["--jobs", "0"], ["--methods", "nope"], ["--yaws", "0"], ["--d-thres", "-1"],
                   ["--part-matcher", "registraton"], ["--test-objects", "objects.yaml"]):
         with pytest.raises(InputError):
-            _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])
+            parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), *flags])
         assert main(["bench", "mug-pour", "--profile", "smoke", "--out", str(tmp_path / "x"), *flags]) == 2
         err = capsys.readouterr().err
         assert len(err.splitlines()) == 1 and err.startswith("semcorr bench mug-pour: ") and "Traceback" not in err
@@ -579,13 +595,13 @@ def test_user_objects_the_benchmark_cannot_test_are_refused_up_front(tmp_path, c
 def test_a_small_cup_that_only_receives_is_accepted(tmp_path):
     """Only the run's manipulators pour: a cup too small to pour from may still be a target (smoke pairs:
     (cup, cup), (cup, jug))."""
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
     spec = _user_objects_file(tmp_path / "mine")
     data = json.loads(spec.read_text())
     data["objects"][1]["geometry"]["rim_height"] = 0.03
     spec.write_text(json.dumps(data))
-    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
     assert cfg.n_user_objects == 2
 
 
@@ -603,7 +619,8 @@ def _hull_parts(mesh_path, folder):
 def test_parts_filling_the_cavity_are_warned_about_once_per_object(tmp_path):
     """Convex parts holding far more than the mesh's volume (here the hull of the whole mug) are named, one line
     per object; the generated mugs' exact decomposition is not."""
-    from semcorr.bench.mug import _parse, user_parts_warnings
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import user_parts_warnings
     from semcorr.sim.assets import convex_parts_volume, mesh_volume
 
     spec = _user_objects_file(tmp_path / "mine")
@@ -612,7 +629,7 @@ def test_parts_filling_the_cavity_are_warned_about_once_per_object(tmp_path):
     data["objects"][1]["parts"] = str(_hull_parts(data["objects"][1]["path"], tmp_path / "mine"))
     spec.write_text(json.dumps(data))
     assert 1.0 < convex_parts_volume(exact) / mesh_volume(data["objects"][1]["path"]) < 1.15
-    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--test-objects", str(spec), "--out", str(tmp_path / "b")])
     lines = user_parts_warnings(cfg)
     assert len(lines) == 1
     assert "objects[1] ('my_jug')" in lines[0] and 'its "parts"' in lines[0] and "hull_parts.obj" in lines[0]
@@ -652,10 +669,10 @@ def test_damaged_checkpoint_and_record_are_computed_again(tmp_path, capsys):
 def test_part_matcher_kwargs_reach_the_matcher_key_only_and_bad_ones_are_clear_errors(tmp_path, capsys):
     """``--part-matcher-kwargs JSON`` is merged over the profile's matcher kwargs: the region methods' run key
     changes (re-evaluated), their training key and the whole-object methods' keys do not."""
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    other, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--part-matcher-kwargs",
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    other, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--part-matcher-kwargs",
                                    '{"mutual": false}'])
     assert other.profile.part_matcher_kwargs == {**plain.profile.part_matcher_kwargs, "mutual": False}
     assert other.run_key("semcorr") != plain.run_key("semcorr")

@@ -44,12 +44,14 @@ def test_demonstrations_and_scenes_get_noisy_copies():
 
 
 def test_bench_depth_noise_is_a_setting_of_every_method_absent_when_off(tmp_path, capsys):
-    from semcorr.bench.mug import METHODS, _depth_noise_text, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.methods import METHODS
+    from semcorr.bench.report import _depth_noise_text
     from semcorr.cli import main
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
-    zero, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--depth-noise", "0"])
-    noisy, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--depth-noise", "0.002"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    zero, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--depth-noise", "0"])
+    noisy, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path), "--depth-noise", "0.002"])
     for method in METHODS:
         assert plain.run_key(method) == zero.run_key(method)
         assert noisy.train_key(method) == {**plain.train_key(method), "depth_noise": 0.002}
@@ -59,10 +61,11 @@ def test_bench_depth_noise_is_a_setting_of_every_method_absent_when_off(tmp_path
 
 
 def test_bench_scenes_carry_the_noise(tmp_path):
-    from semcorr.bench.mug import Workspace, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.workspace import Workspace
 
-    plain, _ = _parse("mug-pour", ["--profile", "smoke", "--quick", "--out", str(tmp_path)])
-    noisy, _ = _parse("mug-pour", ["--profile", "smoke", "--quick", "--out", str(tmp_path), "--depth-noise", "0.004"])
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--quick", "--out", str(tmp_path)])
+    noisy, _ = parse("mug-pour", ["--profile", "smoke", "--quick", "--out", str(tmp_path), "--depth-noise", "0.004"])
     a, b = Workspace(plain, tmp_path).scene(0), Workspace(noisy, tmp_path).scene(0)
     valid = a.frame.depth > 0
     assert np.array_equal(a.frame.color, b.frame.color)

@@ -87,9 +87,11 @@ def test_an_equivariant_model_predicts_once_whatever_the_yaws():
 def test_bench_methods_of_the_equivariant_model(tmp_path):
     """The bench's VN methods train without rotation augmentation (in their train key) and predict with one yaw
     (no yaws in their run key, whatever --yaws), and the report says so; the other methods' keys are as before."""
-    from semcorr.bench.mug import METHODS, _equivariant_text, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.methods import METHODS
+    from semcorr.bench.report import _equivariant_text
 
-    cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--yaws", "8",
+    cfg, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--yaws", "8",
                                  "--methods", "semcorr-vn-whole,taxpose"])
     assert {"semcorr-vn", "semcorr-vn-nosem", "semcorr-vn-whole"} <= set(METHODS)
     key = cfg.run_key("semcorr-vn-whole")
@@ -97,5 +99,5 @@ def test_bench_methods_of_the_equivariant_model(tmp_path):
     assert cfg.yaws_for("semcorr-vn-whole") == 1 and cfg.yaws_for("taxpose") == 8
     assert cfg.run_key("taxpose")["yaws"] == 8 and "rotation_augment" not in cfg.train_key("taxpose")
     assert "`semcorr-vn-whole`: equivariant by construction" in _equivariant_text(cfg)
-    plain, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--methods", "taxpose"])
+    plain, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path), "--methods", "taxpose"])
     assert _equivariant_text(plain) == ""

@@ -275,26 +275,26 @@ def test_every_sweep_key_is_a_fit_config_key(tmp_path, capsys):
 
 
 def test_the_bench_takes_a_config_of_sweep_keys_and_its_flags_win(tmp_path):
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
     values = _every_key()
     best = tmp_path / "best.yaml"
     best.write_text(yaml.safe_dump(nest(values)))
-    cfg, _ = _parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(best)])
+    cfg, _ = parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(best)])
     p = cfg.profile
     assert cfg.d_thres == 0.055 and p.lr == 0.002 and p.yaw_frame == "layout" and p.view_augment == 0.25
     assert (p.scale_augment, p.steps, p.batch_size, p.num_points) == (0.1, 7, 3, 96)
     assert p.loss_weights == {"lambda_disp": 2.0, "lambda_corr": 0.5}  # the default weight is left out
     assert cfg.train_key("semcorr")["loss_weights"] == p.loss_weights
     assert cfg.training_settings()["loss_weights"] == p.loss_weights
-    flags, _ = _parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(best), "--d-thres", "0.04",
+    flags, _ = parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(best), "--d-thres", "0.04",
                                    "--steps", "9", "--view-augment", "0.0"])
     assert (flags.d_thres, flags.profile.steps, flags.profile.view_augment) == (0.04, 9, 0.0)
     # default weights give the default run's training key (earlier records stay valid)
-    plain, _ = _parse("mug-pour", ["--out", str(tmp_path / "b")])
+    plain, _ = parse("mug-pour", ["--out", str(tmp_path / "b")])
     ones = tmp_path / "ones.yaml"
     ones.write_text("model: {lambda_disp: 1.0, lambda_corr: 1, lambda_cons: 1.0}\n")
-    same, _ = _parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(ones)])
+    same, _ = parse("mug-pour", ["--out", str(tmp_path / "b"), "--config", str(ones)])
     assert same.train_key("semcorr") == plain.train_key("semcorr") and "loss_weights" not in plain.train_key("semcorr")
 
 
@@ -328,10 +328,12 @@ def test_the_bench_trains_with_the_loss_weights_it_is_given(tmp_path):
                                                             ("mug-rack", "cpu", [1], 3, 6),
                                                             ("mug-pour", "smoke", [1], 1, 1)])
 def test_validation_pairs_are_training_family_pairs_no_seed_trains_on(tmp_path, task, profile, shots, seeds, count):
-    from semcorr.bench.mug import Workspace, _parse, train_indices
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import train_indices
+    from semcorr.bench.workspace import Workspace
     from semcorr.sweep.objectives import validation_config, validation_pairs
 
-    cfg, _ = _parse(task, ["--profile", profile, "--out", str(tmp_path), "--shots", *map(str, shots),
+    cfg, _ = parse(task, ["--profile", profile, "--out", str(tmp_path), "--shots", *map(str, shots),
                            "--seeds", str(seeds)])
     val = validation_config(cfg)
     ws = Workspace(val, tmp_path)

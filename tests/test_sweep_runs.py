@@ -103,9 +103,9 @@ def test_the_smoke_study_trains_logs_reports_and_its_best_config_is_accepted(tmp
     resolved = yaml.safe_load((fit_dir / "config.yaml").read_text())
     assert resolved["model"]["lr"] == best.params["model.lr"]
     assert resolved["model"]["lambda_cons"] == best.params["model.lambda_cons"]
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
-    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path / "b"), "--config", str(best_yaml)])
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path / "b"), "--config", str(best_yaml)])
     assert cfg.profile.lr == best.params["model.lr"]
     assert cfg.profile.loss_weights == {"lambda_cons": best.params["model.lambda_cons"]}
     # --trials 0: the report again, no trial
@@ -132,7 +132,7 @@ def test_a_success_study_measures_the_bench_on_validation_pairs(tmp_path):
     assert main(["sweep", str(sweep), "--out", str(out)]) == 0
     study = load(out, "threshold")
     assert [t.state.name for t in study.trials] == ["COMPLETE"]
-    from semcorr.bench.mug import train_indices
+    from semcorr.bench.config import train_indices
 
     for t in study.trials:
         trial_dir = Path(t.user_attrs["dir"])

@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 from semcorr.cli import main
+from semcorr.contracts.task import Task
 from semcorr.registry import TASKS, create_task, list_tasks
 from semcorr.testing import check_plugin
 from semcorr.testing.tasks import check_task
@@ -33,21 +34,21 @@ def test_the_mug_tasks_are_registered():
 
 @pytest.mark.parametrize("task,flags", list(STORED_KEYS))
 def test_stored_run_keys_still_match(tmp_path, task, flags):
-    from semcorr.bench.mug import _key_hash, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.config import key_hash
 
-    cfg, _ = _parse(task, ["--out", str(tmp_path), *flags])
-    assert {m: _key_hash(cfg.run_key(m)) for m in STORED_KEYS[task, flags]} == STORED_KEYS[task, flags]
-    assert cfg.task_key() == {**cfg.rack_key(), **cfg.pour_key()}  # results.json's task fields say the same
+    cfg, _ = parse(task, ["--out", str(tmp_path), *flags])
+    assert {m: key_hash(cfg.run_key(m)) for m in STORED_KEYS[task, flags]} == STORED_KEYS[task, flags]
 
 
 def test_bench_settings_reach_the_task_plugin(tmp_path):
-    from semcorr.bench.mug import _parse
+    from semcorr.bench.command import parse
 
-    rack, _ = _parse("mug-rack", ["--out", str(tmp_path), "--rack-placement", "random", "--racks", "2",
+    rack, _ = parse("mug-rack", ["--out", str(tmp_path), "--rack-placement", "random", "--racks", "2",
                                   "--rack-pegs", "3"])
     plugin = rack.task_plugin()
     assert (plugin.n_racks, plugin.rack_pegs, plugin.rack_placement) == (2, 3, "random")
-    pour, _ = _parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
+    pour, _ = parse("mug-pour", ["--out", str(tmp_path), "--pour-approach", "toward_manipulator"])
     assert pour.task_plugin().config() == {"pour_approach": "toward_manipulator"}
     assert create_task("mug-pour").config() == {}
     for bad in ({"n_racks": 0}, {"rack_pegs": 0}, {"rack_placement": "floating"}):
@@ -58,15 +59,16 @@ def test_bench_settings_reach_the_task_plugin(tmp_path):
 def test_the_workspace_pools_are_the_tasks(tmp_path):
     """The bench's pools are the task's pairs, in its order: Mug-Pour every ordered pair of the family's mugs,
     Mug-Rack each mug with the rack, repeated to the pool size."""
-    from semcorr.bench.mug import Workspace, _parse
+    from semcorr.bench.command import parse
+    from semcorr.bench.workspace import Workspace
 
-    cfg, _ = _parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--out", str(tmp_path)])
     ws = Workspace(cfg, tmp_path / "pour")
     names = [(a.name, b.name) for a, b in ws.train_pool]
     assert names == [("mug_train_s0_00", "mug_train_s0_00"), ("mug_train_s0_00", "mug_train_s0_01")]
     assert [(a.name, b.name) for a, b in ws.test_pool] == [("mug_test_s0_00", "mug_test_s0_00"),
                                                             ("mug_test_s0_00", "mug_test_s0_01")]
-    rack_cfg, _ = _parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path)])
+    rack_cfg, _ = parse("mug-rack", ["--profile", "smoke", "--out", str(tmp_path)])
     rack_ws = Workspace(rack_cfg, tmp_path / "rack")
     assert len({b.name for _, b in rack_ws.test_pool}) == 1 and len(rack_ws.test_pool) == rack_cfg.profile.n_test_pairs
 
@@ -126,25 +128,67 @@ def test_a_registered_task_is_a_bench_command(tmp_path, capsys):
         TASKS.unregister("my-pour.test")
 
 
+class _Plain(TASKS.load("mug-pour")):
+    """Mug-Pour's objects, flags and checks with none of its report hooks: what a new task gets from the bench
+    alone."""
+
+    success_noun = "balls moved"
+    paper_note = ""
+    describe = Task.describe
+    prediction_details = Task.prediction_details
+    training_details = Task.training_details
+    diagnostics = Task.diagnostics
+    diagnostics_table = Task.diagnostics_table
+
+
 @pytest.mark.slow
 def test_a_new_task_runs_the_whole_bench(tmp_path):
-    """A task the bench has never heard of (registered in-process; here Mug-Pour's objects and checks under
-    another name) gets the bench's runs, records, report and pictures."""
+    """A task the bench has never heard of (registered in-process; the hooks left at their defaults) gets the
+    bench's runs, records, report with its generic failure table, pictures, and its own flag."""
     import json
 
     from semcorr.registry import register
 
-    base = TASKS.load("mug-pour")
-    register("tasks", "other-pour.test")(type("OtherPour", (base,), {"success_noun": "balls moved"}))
+    register("tasks", "other-pour.test")(_Plain)
     out = tmp_path / "bench"
     try:
         assert main(["bench", "other-pour.test", "--profile", "smoke", "--shots", "1", "--seeds", "1",
-                     "--methods", "semcorr-whole", "--yaws", "1", "--out", str(out)]) == 0
+                     "--methods", "semcorr-whole", "--yaws", "1", "--pour-approach", "toward_manipulator",
+                     "--out", str(out)]) == 0
     finally:
         TASKS.unregister("other-pour.test")
     results = json.loads((out / "results.json").read_text())
     assert results["task"] == "other-pour.test" and results["oracle"]["mean"] > 0.9
+    assert results["task_config"] == {"pour_approach": "toward_manipulator"}
     record = json.loads((out / "runs" / "semcorr-whole" / "shots1" / "seed0.json").read_text())
     assert record["config"]["task"] == "other-pour.test" and len(record["per_pair"]) == 2
-    assert "Per seed (% of balls moved;" in (out / "results.md").read_text()
+    assert record["config"]["pour_approach"] == "toward_manipulator"
+    assert "train_pour_fit" not in record and all("mouth_offset_mm" not in d for d in record["details"])
+    md = (out / "results.md").read_text()
+    assert "Per seed (% of balls moved;" in md and "| `semcorr-whole` | 1 | " in md
+    assert "Collisions at the predicted poses" in md and "mouth offset" not in md and "Paper (" not in md
+    assert set(results["diagnostics"]["semcorr-whole"]["1"]) == {
+        "predictions", "collisions", "train_fit_median_rot_err_deg", "train_fit_median_trans_err_mm"}
     assert list((out / "pictures" / "semcorr-whole").glob("*.png"))
+
+
+def test_the_task_flags_join_the_bench_and_are_checked():
+    """A task's own flags appear in its bench's help under its name; the contract suite refuses a flag that
+    is the bench's own, one with a default, and one that sets no init argument."""
+    import argparse
+
+    from semcorr.testing.tasks import check_task_flags
+
+    for name in ("mug-pour", "mug-rack"):
+        check_task_flags(TASKS.load(name))
+    base = TASKS.load("mug-pour")
+    cases = {"--steps": ("--steps", {}, "is a flag of the bench itself"),
+             "default": ("--pour-approach", {"default": "toward_manipulator"}, "must default to None"),
+             "dest": ("--pour-side", {}, "sets 'pour_side', which is not an init argument")}
+    for flag, kwargs, message in cases.values():
+        def add(cls, parser: argparse.ArgumentParser, flag=flag, kwargs=kwargs) -> None:
+            parser.add_argument(flag, **{"default": None, **kwargs})
+
+        broken = type("Broken", (base,), {"add_arguments": classmethod(add)})
+        with pytest.raises(AssertionError, match=message):
+            check_task_flags(broken)

@@ -38,7 +38,7 @@ from semcorr.paths import atomic_write_text
 TASKS = ("mug-pour", "mug-rack")
 FAMILIES = ("train", "test")
 SETTINGS = ("upright", "arbitrary")
-#: mugs per family in the pools, as in the benchmark (``semcorr.bench.mug.Profile.n_mugs``)
+#: mugs per family in the pools, as in the benchmark (``semcorr.bench.methods.Profile.n_objects``)
 N_MUGS = 5
 #: the file that marks a folder written by this command (what ``--overwrite`` may replace)
 MANIFEST = "make_demos.json"

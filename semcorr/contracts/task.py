@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import inspect
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, Protocol
 
@@ -39,6 +41,13 @@ class Task(Contract, ABC):
       runs made before a setting existed stay valid).
 
     ``setting`` is ``"upright"`` or ``"arbitrary"`` (the manipulator's initial orientations).
+
+    Optional hooks, with defaults that suit any task (the bench's runner, records and report are task-agnostic
+    and call them): :meth:`add_arguments` / :meth:`options_from_arguments` (the task's own ``semcorr bench
+    TASK`` flags, which become its init arguments), :meth:`describe` (its settings in the report),
+    :meth:`check_test_objects` (what a user objects file must give), :meth:`prediction_details` and
+    :meth:`training_details` (extra fields of the per-prediction and per-run records) and :meth:`diagnostics`
+    / :meth:`diagnostics_table` (its failure-analysis columns in ``results.json`` and ``results.md``).
     """
 
     kind: ClassVar[str] = "task"
@@ -53,6 +62,10 @@ class Task(Contract, ABC):
     #: published success rates (fractions) to print beside the bench's: setting → method → shots ("" = shots
     #: not stated)
     paper: ClassVar[dict[str, dict[str, dict[str, float]]]] = {}
+    #: a sentence under the report's table on where :attr:`paper` comes from (empty: none)
+    paper_note: ClassVar[str] = ""
+    #: what the task's objects are, plural, in the report (e.g. "mugs")
+    object_noun: ClassVar[str] = "objects"
 
     @abstractmethod
     def pairs(self, family: str, n_objects: int, n_pairs: int) -> list[tuple[Any, Any]]:
@@ -70,6 +83,64 @@ class Task(Contract, ABC):
     @abstractmethod
     def evaluate(self, scene: Any, T_goal_from_observed: Any) -> TaskResult:
         """The physical check of ``scene``'s manipulator moved by ``T_goal_from_observed`` (4, 4), camera frame."""
+
+    # ------------------------------------------------------------------ optional hooks (defaults suit any task)
+
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser) -> None:
+        """Add the task's own flags to its ``semcorr bench TASK`` parser (``parser``: an argparse parser or argument
+        group; the bench's own flags are taken, the contract suite checks). Give each flag a ``dest`` that is an
+        init argument of the task and the default ``None`` (the task's own default), so that
+        :meth:`options_from_arguments` passes only what the user gave. None by default."""
+
+    @classmethod
+    def options_from_arguments(cls, ns: argparse.Namespace) -> dict[str, Any]:
+        """The init arguments that the parsed flags ``ns`` give: by default each init argument whose flag was
+        given (not None). Raise ``ValueError`` naming the flag for a bad value (the bench shows it as an input
+        error)."""
+        params = inspect.signature(cls).parameters
+        return {k: getattr(ns, k) for k in params if getattr(ns, k, None) is not None}
+
+    def max_pairs(self, n_objects: int) -> int | None:
+        """How many pairs :meth:`pairs` gives for a family of ``n_objects`` objects, at most (the bench tests no
+        more than that of a user objects file); None (the default) when the pool repeats its pairs to any length."""
+        return None
+
+    def describe(self) -> str:
+        """The task's settings in words for ``results.md``: one or more sentences, each starting with a space, or
+        empty for its defaults."""
+        return ""
+
+    def check_test_objects(self, entries: list[dict], test_pairs: list[int]) -> None:
+        """Before any simulation, with a user objects file as the test family: raise ``ValueError`` starting
+        with ``objects[i] (NAME)`` and saying what to change in the file when the task cannot test entry ``i``
+        of ``entries`` (:func:`semcorr.sim.assets.read_user_objects`) in the test pairs ``test_pairs``
+        (indices into :meth:`pairs`). Nothing is checked by default."""
+
+    def prediction_details(self, scene: Any, T_goal_from_observed: Any) -> dict[str, Any]:
+        """Task geometry of one test prediction for failure analysis (JSON-serialisable; joins the prediction's
+        record beside :meth:`TaskResult.outcome`). Empty by default."""
+        return {}
+
+    def training_details(self, module: Any, pairs: list[Any], demos: list[Any], yaws: int,
+                         previous: dict[str, Any] | None) -> dict[str, Any]:
+        """Extra fields of a run's record measured on its training data: ``module`` the trained
+        ``CrossPoseModule``, ``pairs`` its training pairs and ``demos`` their demonstrations, ``yaws`` the
+        test-time yaws of its predictions; ``previous`` the record of an earlier run whose checkpoint is reused
+        (None for a fresh fit), whose fields may be kept when still valid. Empty by default."""
+        return {}
+
+    def diagnostics(self, runs: list[dict[str, Any]], details: list[dict[str, Any]]) -> dict[str, Any]:
+        """The task's failure-analysis figures over ``runs`` (the records of one method and shot count, all
+        seeds) and their per-prediction ``details``; they join the bench's own (``predictions``,
+        ``collisions``, ``train_fit_median_*``) in ``results.json``'s ``diagnostics``. Empty by default."""
+        return {}
+
+    def diagnostics_table(self, rows: list[tuple[str, str, dict[str, Any]]]) -> list[str]:
+        """``results.md``'s failure-analysis table: markdown lines (a caption, a blank line and the table) for
+        ``rows`` of (method, shots, diagnostics); empty for the bench's own table (collisions and the fit on
+        the training pairs)."""
+        return []
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:

@@ -238,8 +238,11 @@ def _objective(value: Any, path: Path) -> Objective:
         if not (isinstance(bench, list) and bench and all(isinstance(a, str) for a in bench)):
             raise InputError(f"{at('bench')}: the `semcorr bench` arguments, a task first (e.g. \"mug-pour --shots 1 "
                              f"--seeds 2 --methods semcorr\"), got {data.get('bench')!r}")
-        if bench[0] not in ("mug-pour", "mug-rack"):
-            raise InputError(f"{at('bench')}: starts with the task, mug-pour or mug-rack, got {bench[0]!r}")
+        from semcorr.registry import list_tasks
+
+        if bench[0] not in list_tasks():
+            raise InputError(f"{at('bench')}: starts with the task, one of {', '.join(list_tasks())} (the "
+                             f"`semcorr.tasks` plugins), got {bench[0]!r}")
         for arg in bench[1:]:
             flag = arg.split("=", 1)[0]
             if flag in BENCH_FLAGS_OWNED:

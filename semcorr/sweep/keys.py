@@ -203,7 +203,7 @@ class BenchSettings:
         return self.settings.get("data.roi_kwargs.d_thres")
 
     def apply(self, profile: Any) -> Any:
-        """Set the profile fields of the settings on ``profile`` (a ``semcorr.bench.mug.Profile``), in place;
+        """Set the profile fields of the settings on ``profile`` (a ``semcorr.bench.methods.Profile``), in place;
         the loss weights go into a new ``loss_weights`` mapping (the profile's default is never changed)."""
         for key, value in self.settings.items():
             target = KEYS[key].bench

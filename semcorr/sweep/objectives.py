@@ -5,7 +5,7 @@ arguments through the bench's own parser, the fit config through the fit parser,
 called once per trial with a :class:`TrialContext`.
 
 **success** trains each method of the ``bench`` arguments with the bench's own machinery
-(:func:`semcorr.bench.mug.run_one`: the same demonstrations, regions, training, refinement and evaluator) and
+(:func:`semcorr.bench.run.run_one`: the same demonstrations, regions, training, refinement and evaluator) and
 evaluates it on *validation pairs*: training-family pairs (``test_objects="training"``: new scenes of them) that
 are none of the pairs any seed of the study trains on, and so never the benchmark's test pairs (the test family).
 The objective is the mean success of the first method over the seeds (and shot counts); the others are recorded
@@ -174,7 +174,7 @@ def _validation_config_class():
     if _ValidationConfig is None:
         from dataclasses import dataclass as _dataclass
 
-        from semcorr.bench.mug import BenchConfig
+        from semcorr.bench.config import BenchConfig
 
         @_dataclass
         class ValidationConfig(BenchConfig):
@@ -212,7 +212,7 @@ def validation_pairs(ws, shots: list[int], seeds: list[int], count: int, place: 
     the same for every trial. :class:`InputError` naming ``place`` when fewer are left."""
     import numpy as np
 
-    from semcorr.bench.mug import train_indices
+    from semcorr.bench.config import train_indices
 
     used = {_pair_names(ws.train_pool[i]) for k in shots for s in seeds
             for i in train_indices(len(ws.train_pool), k, s)}
@@ -234,14 +234,14 @@ class SuccessObjective:
     def bench_config(self, settings_file: Path, bench_dir: Path):
         """The bench configuration of the ``bench`` arguments with ``settings_file`` as its ``--config``, parsed by
         the bench's own parser; :class:`InputError` naming ``objective.bench`` when it refuses them."""
-        from semcorr.bench.mug import _parse
+        from semcorr.bench.command import parse
 
         place = self.definition.at("objective.bench")
         argv = [*self.definition.objective.bench[1:], "--out", str(bench_dir), "--config", str(settings_file)]
         err = io.StringIO()
         try:
             with contextlib.redirect_stderr(err):
-                cfg, _ = _parse(self.task, argv)
+                cfg, _ = parse(self.task, argv)
         except SystemExit:
             lines = [line for line in err.getvalue().splitlines() if line.strip()]
             raise InputError(f"{place}: `semcorr bench {self.task}` refuses the arguments "
@@ -251,7 +251,7 @@ class SuccessObjective:
         return cfg
 
     def workspace(self, cfg, bench_dir: Path):
-        from semcorr.bench.mug import Workspace
+        from semcorr.bench.workspace import Workspace
 
         return Workspace(validation_config(cfg, self.validation), bench_dir)
 
@@ -261,7 +261,7 @@ class SuccessObjective:
         d, sweep_dir = self.definition, self.sweep_dir
         settings = write_settings(sweep_dir / ".check" / SETTINGS_FILE, trial_settings(d, sample_params(d.space)))
         cfg = self.bench_config(settings, sweep_dir / "bench")
-        from semcorr.bench.mug import METHODS
+        from semcorr.bench.methods import METHODS
 
         if max(cfg.shots) > cfg.profile.n_train_pairs:
             raise InputError(f"{d.at('objective.bench')}: --shots {max(cfg.shots)} is more than the "
@@ -318,7 +318,7 @@ class SuccessObjective:
 
 
 def _run_one(ws, method: str, shots: int, seed: int, progress, run_dir: Path, logger) -> dict[str, Any]:
-    from semcorr.bench.mug import run_one
+    from semcorr.bench.run import run_one
 
     return run_one(ws, method, shots, seed, progress, run_dir, logger=logger)
 

@@ -232,7 +232,7 @@ def success_vs_threshold(study, sweep: ResolvedSweep) -> dict[str, Any] | None:
     d = sweep.definition
     if d.objective.kind != "success" or D_THRES not in {p.key for p in d.space}:
         return None
-    from semcorr.bench.mug import summarise
+    from semcorr.bench.report import summarise
 
     pooled: dict[tuple[str, str], dict[float, dict[str, list]]] = {}
     for t in study.get_trials(deepcopy=False):
@@ -253,7 +253,8 @@ def success_vs_threshold(study, sweep: ResolvedSweep) -> dict[str, Any] | None:
 
 
 def plot_threshold(summary: dict[str, Any], path: Path) -> None:
-    from semcorr.bench.mug import METHODS, plot_success
+    from semcorr.bench.methods import METHODS
+    from semcorr.bench.report import plot_success
 
     curves_in = summary["curves"]
     several_shots = len({c["shots"] for c in curves_in.values()}) > 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import inspect
 import json
 
 import numpy as np
@@ -46,6 +48,8 @@ def check_task(task: Task, n_objects: int = 2, setting: str = "upright") -> None
         json.dumps(task.config())
     except TypeError as exc:
         raise AssertionError(f"{name}.config() is not JSON-serialisable: {exc}") from exc
+    check_task_flags(type(task))
+    _assert(isinstance(task.describe(), str), f"{name}.describe() must return a str")
     pools = {}
     for family in ("train", "test"):
         pool = task.pairs(family, n_objects, n_objects)
@@ -76,5 +80,34 @@ def check_task(task: Task, n_objects: int = 2, setting: str = "upright") -> None
     _assert(0.0 <= float(oracle.success) <= 1.0, f"{name}.evaluate: success {oracle.success} is not in [0, 1]")
     json.dumps(oracle.outcome())
     _assert(float(oracle.success) >= 0.9, f"{name}.evaluate: the oracle pose scores {oracle.success} (< 0.9)")
+    details = task.prediction_details(scene, observed_to_oracle_goal(scene))
+    _assert(isinstance(details, dict), f"{name}.prediction_details must return a dict")
+    json.dumps(details)
+    _assert(isinstance(task.diagnostics([], []), dict) and isinstance(task.diagnostics_table([]), list),
+            f"{name}.diagnostics must return a dict and diagnostics_table a list of lines")
     far = task.evaluate(scene, _far(scene))
     _assert(float(far.success) <= 0.1, f"{name}.evaluate: a pose 0.4 m up, upside down, scores {far.success} (> 0.1)")
+
+
+def check_task_flags(cls: type[Task]) -> None:
+    """The task's own ``semcorr bench`` flags (``add_arguments``) are not the bench's, each defaults to None,
+    its ``dest`` is an init argument of the task, and with no flag given ``options_from_arguments`` asks for no
+    option (the task's defaults)."""
+    from semcorr.bench.command import bench_parser
+
+    name = cls.__qualname__
+    bench = bench_parser("the-task")
+    own = argparse.ArgumentParser(add_help=False)
+    cls.add_arguments(own)
+    params = inspect.signature(cls).parameters
+    taken = {flag for action in bench._actions for flag in action.option_strings}
+    for action in own._actions:
+        clash = sorted(set(action.option_strings) & taken)
+        _assert(not clash, f"{name}.add_arguments: {', '.join(clash)} is a flag of the bench itself")
+        _assert(action.default is None, f"{name}.add_arguments: {'/'.join(action.option_strings)} must default to "
+                                        f"None (the task's own default), not {action.default!r}")
+        _assert(action.dest in params, f"{name}.add_arguments: {'/'.join(action.option_strings)} sets "
+                                       f"{action.dest!r}, which is not an init argument of the task "
+                                       f"({', '.join(params) or 'none'})")
+    options = cls.options_from_arguments(own.parse_args([]))
+    _assert(options == {}, f"{name}.options_from_arguments gives {options} with no flag given (expected {{}})")
