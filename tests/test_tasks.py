@@ -74,7 +74,7 @@ def test_the_workspace_pools_are_the_tasks(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["mug-pour", "mug-rack"])
+@pytest.mark.parametrize("name", sorted(list_tasks()))  # a new task plugin is tested here by itself
 def test_task_contract(name):
     check_plugin("tasks", name)
 
@@ -179,7 +179,7 @@ def test_the_task_flags_join_the_bench_and_are_checked():
 
     from semcorr.testing.tasks import check_task_flags
 
-    for name in ("mug-pour", "mug-rack"):
+    for name in list_tasks():
         check_task_flags(TASKS.load(name))
     base = TASKS.load("mug-pour")
     cases = {"--steps": ("--steps", {}, "is a flag of the bench itself"),

@@ -1,10 +1,12 @@
-"""PyBullet simulation for the Mug-Pour and Mug-Rack benchmarks (paper section V-A), on generated assets.
+"""PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; place-in-bowl), on
+generated assets.
 
 * :mod:`~semcorr.sim.assets` — procedural mugs (``"train"`` / ``"test"`` families), racks, user meshes; cached.
 * :mod:`~semcorr.sim.textures` — random image textures.
 * :mod:`~semcorr.sim.world` — one DIRECT pybullet client per evaluation, camera, RGB-D + mask rendering.
 * :mod:`~semcorr.sim.oracle` — scripted interaction poses (pour, hang).
 * :mod:`~semcorr.sim.pour`, :mod:`~semcorr.sim.rack` — evaluators.
+* :mod:`~semcorr.sim.bowl` — place-in-bowl: procedural fruits and bowls, its oracle and its evaluator.
 * :mod:`~semcorr.sim.demos` — demonstrations and novel scenes as :class:`semcorr.types.Demonstration` / ``Scene``.
 
 The main functions are re-exported here and imported on first use.
@@ -30,6 +32,8 @@ _EXPORTS = {
     "evaluate_pour": "pour", "PourConfig": "pour", "evaluate_rack": "rack", "RackConfig": "rack",
     "make_pour_demo": "demos", "make_rack_demo": "demos", "make_pour_scene": "demos", "make_rack_scene": "demos",
     "DemoConfig": "demos", "asset_from_meta": "demos",
+    "make_bowl_demo": "demos", "make_bowl_scene": "demos", "generate_fruit": "bowl", "generate_bowl": "bowl",
+    "place_pose": "bowl", "evaluate_place": "bowl", "PlaceConfig": "bowl",
 }
 
 

@@ -150,13 +150,18 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
         T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
+    elif task == "bowl":
+        from semcorr.sim.bowl import place_pose
+
+        T_b = _place(b, xy_b, R_b, clearance=0.0)
+        T_goal = place_pose(a, b, T_b)
     else:
         peg = int(rng.integers(len(rack.pegs)))
         T_goal = hang_pose(a, rack, T_b, peg=peg)
         extra["peg"] = peg
     target = 0.5 * (T_a[:3, 3] + T_b[:3, 3])
-    target[2] = 0.08 if task == "pour" else 0.12
-    camera = Camera.table_view(distance=rng.uniform(0.8, 1.0) if task == "pour" else rng.uniform(0.95, 1.1),
+    target[2] = {"pour": 0.08, "bowl": 0.05}.get(task, 0.12)
+    camera = Camera.table_view(distance=rng.uniform(0.95, 1.1) if task == "rack" else rng.uniform(0.8, 1.0),
                                elevation_deg=rng.uniform(38, 55), azimuth_deg=-90 + rng.uniform(-30, 30),
                                target=tuple(target))
     return _Layout(T_a, T_b, T_goal, camera, extra)
@@ -239,6 +244,18 @@ def make_rack_scene(mug: ObjectAsset, rack: ObjectAsset, seed: int = 0, config: 
     return _scene("rack", mug, rack, seed, config)
 
 
+def make_bowl_demo(fruit: ObjectAsset, bowl: ObjectAsset, seed: int = 0,
+                   config: DemoConfig = DemoConfig()) -> Demonstration:
+    """A place-in-bowl demonstration: the fruit moves from its initial pose to rest inside the bowl
+    (:func:`semcorr.sim.bowl.place_pose`)."""
+    return _demo("bowl", fruit, bowl, seed, config)
+
+
+def make_bowl_scene(fruit: ObjectAsset, bowl: ObjectAsset, seed: int = 0, config: DemoConfig = DemoConfig()) -> Scene:
+    """A novel place-in-bowl scene (initial frame only); ``meta["T_world_from_a_goal"]`` is the oracle pose."""
+    return _scene("bowl", fruit, bowl, seed, config)
+
+
 def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset:
     """The asset described in ``meta["asset_a"]``/``["asset_b"]``; regenerated (same seed) into ``cache_dir``
     when its files are gone (e.g. a demo copied to another machine)."""
@@ -250,6 +267,11 @@ def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset
         return generate_mug(m["family"], m["index"], m["seed"], cache_dir)
     if asset.kind == "rack" and {"index", "seed"} <= m.keys():
         return generate_rack(m["index"], m["seed"], cache_dir, n_pegs=len(asset.params["pegs"]))
+    if asset.kind in ("fruit", "bowl") and {"family", "index", "seed"} <= m.keys():
+        from semcorr.sim import bowl
+
+        make = bowl.generate_fruit if asset.kind == "fruit" else bowl.generate_bowl
+        return make(m["family"], m["index"], m["seed"], cache_dir)
     raise ValueError(f"asset {asset.name!r}: {asset.mesh_path} is missing and cannot be regenerated "
                      "(user objects must keep their files)")
 

@@ -208,7 +208,7 @@ class SimWorld:
         """Add ``asset`` at ``T_world_from_object`` (4, 4).
 
         ``dynamic``: a movable body with the asset's convex parts (required) and ``mass`` (default: the mug
-        geometry's mass, else 0.3 kg). Otherwise static: concave triangle-mesh collision (``collision``) or
+        geometry's mass, else 0.3 kg), its centre of mass the mug geometry's or ``meta["center_of_mass"]``. Otherwise static: concave triangle-mesh collision (``collision``) or
         visual only. Textured when the asset has a texture.
         """
         c = self.client
@@ -229,6 +229,8 @@ class SimWorld:
             if asset.geometry is not None:
                 com = np.asarray(asset.geometry.center_of_mass)
                 mass = asset.geometry.mass if mass is None else mass
+            elif "center_of_mass" in asset.meta:  # a generated object without mug geometry (e.g. a fruit)
+                com = np.asarray(asset.meta["center_of_mass"], float)
             mass = 0.3 if mass is None else mass
         elif collision:
             col = c.createCollisionShape(p.GEOM_MESH, fileName=str(asset.mesh_path), flags=p.GEOM_FORCE_CONCAVE_TRIMESH)
