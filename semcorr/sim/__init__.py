@@ -1,5 +1,5 @@
-"""PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; place-in-bowl), on
-generated assets.
+"""PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; place-in-bowl,
+stack), on generated assets.
 
 * :mod:`~semcorr.sim.assets` — procedural mugs (``"train"`` / ``"test"`` families), racks, user meshes; cached.
 * :mod:`~semcorr.sim.textures` — random image textures.
@@ -7,6 +7,7 @@ generated assets.
 * :mod:`~semcorr.sim.oracle` — scripted interaction poses (pour, hang).
 * :mod:`~semcorr.sim.pour`, :mod:`~semcorr.sim.rack` — evaluators.
 * :mod:`~semcorr.sim.bowl` — place-in-bowl: procedural fruits and bowls, its oracle and its evaluator.
+* :mod:`~semcorr.sim.stack` — stack: procedural cups nested into those bowls, its oracle and its evaluator.
 * :mod:`~semcorr.sim.demos` — demonstrations and novel scenes as :class:`semcorr.types.Demonstration` / ``Scene``.
 
 The main functions are re-exported here and imported on first use.
@@ -34,6 +35,8 @@ _EXPORTS = {
     "DemoConfig": "demos", "asset_from_meta": "demos",
     "make_bowl_demo": "demos", "make_bowl_scene": "demos", "generate_fruit": "bowl", "generate_bowl": "bowl",
     "place_pose": "bowl", "evaluate_place": "bowl", "PlaceConfig": "bowl",
+    "make_stack_demo": "demos", "make_stack_scene": "demos", "generate_cup": "stack", "stack_pose": "stack",
+    "evaluate_stack": "stack", "StackConfig": "stack",
 }
 
 

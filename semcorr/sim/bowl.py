@@ -169,8 +169,15 @@ def _key(params) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:10]
 
 
-def _generate(kind: str, params, mesh, parts, family: str, index: int, seed: int, cache_dir,
-              height: float) -> ObjectAsset:
+#: the texture stream of each kind of generated object (so a fruit and a bowl of one index differ)
+TEXTURE_STREAM = {"fruit": 7, "bowl": 8, "cup": 9}
+
+
+def generate_asset(kind: str, params, mesh, parts, family: str, index: int, seed: int, cache_dir,
+                   height: float) -> ObjectAsset:
+    """Object ``index`` of ``family`` for ``seed``, written once under ``cache_dir/<kind>s/`` (keyed by its
+    ``params``): ``mesh()`` (a trimesh) with cylindrical UVs over ``height``, ``parts()`` (convex point sets; None:
+    a static object, not decomposed) and a random texture of the kind's stream (:data:`TEXTURE_STREAM`)."""
     cache_dir = Path(cache_dir) if cache_dir is not None else default_asset_dir()
     name = f"{kind}_{family}_s{seed}_{index:02d}"
     folder = cache_dir / f"{kind}s" / f"{name}_{_key(params)}"
@@ -184,7 +191,7 @@ def _generate(kind: str, params, mesh, parts, family: str, index: int, seed: int
     m = mesh()
     atomic_write_text(folder / "mesh.obj", obj_text(m.vertices, m.faces, cylindrical_uv(m.vertices, height)))
     parts_path = atomic_write_text(folder / "parts.obj", parts_obj_text(parts())) if parts is not None else None
-    rng = np.random.default_rng([seed, _FAMILY_ID[family], index, 7 if kind == "fruit" else 8])  # its own stream
+    rng = np.random.default_rng([seed, _FAMILY_ID[family], index, TEXTURE_STREAM[kind]])
     tex = save_texture(random_texture(rng), folder / "texture.png")
     asset = ObjectAsset(name, kind, folder / "mesh.obj", parts_path, tex, None, dataclasses.asdict(params),
                         {"family": family, "index": index, "seed": seed, "generator_version": BOWL_GENERATOR_VERSION,
@@ -196,7 +203,7 @@ def _generate(kind: str, params, mesh, parts, family: str, index: int, seed: int
 def generate_fruit(family: str, index: int, seed: int = 0, cache_dir: str | Path | None = None) -> ObjectAsset:
     """Fruit ``index`` of ``family`` for ``seed`` (mesh, convex parts, texture), generated once and cached."""
     p = sample_fruit_params(family, index, seed)
-    return _generate("fruit", p, lambda: make_fruit_mesh(p), lambda: fruit_convex_parts(p), family, index, seed,
+    return generate_asset("fruit", p, lambda: make_fruit_mesh(p), lambda: fruit_convex_parts(p), family, index, seed,
                      cache_dir, p.height + p.stem_height)
 
 
@@ -204,7 +211,7 @@ def generate_bowl(family: str, index: int, seed: int = 0, cache_dir: str | Path 
     """Bowl ``index`` of ``family`` for ``seed`` (mesh, texture; static, so no convex parts), generated once
     and cached."""
     p = sample_bowl_params(family, index, seed)
-    return _generate("bowl", p, lambda: make_bowl_mesh(p), None, family, index, seed, cache_dir, p.height)
+    return generate_asset("bowl", p, lambda: make_bowl_mesh(p), None, family, index, seed, cache_dir, p.height)
 
 
 def fruit_params(asset: ObjectAsset) -> FruitParams:
@@ -214,8 +221,9 @@ def fruit_params(asset: ObjectAsset) -> FruitParams:
 
 
 def bowl_params(asset: ObjectAsset) -> BowlParams:
-    if asset.kind != "bowl":
-        raise ValueError(f"asset {asset.name!r} is a {asset.kind}, not a bowl of the place-in-bowl task")
+    """The shape of a generated bowl (or of a cup of the stack task, a small bowl)."""
+    if asset.kind not in ("bowl", "cup"):
+        raise ValueError(f"asset {asset.name!r} is a {asset.kind}, not a generated bowl or cup")
     return BowlParams(**asset.params)
 
 
@@ -232,16 +240,63 @@ def place_pose(fruit: ObjectAsset, bowl: ObjectAsset, T_world_from_bowl: np.ndar
 
 
 @dataclass(frozen=True)
-class PlaceConfig:
+class ReleaseConfig:
+    """How an object is released beside a static bowl and judged (the bowl tasks' shared settings)."""
+
     sim_s: float = 2.0
     timestep: float = 1.0 / 240.0
     penetration_tol: float = 0.003
     rest_speed: float = 0.05  # m/s
     contact_tol: float = 0.002
-    #: the most the fruit may fall between its release and its rest (m): placed, not thrown in
+    #: the most the object may fall between its release and its rest (m): placed, not thrown in
     max_drop: float = 0.04
-    #: the fruit's mass (kg) and rolling friction (a real fruit stops; a frictionless ball rolls on)
-    mass: float = 0.15
+    mass: float = 0.15  # kg
+    rolling_friction: float = 0.0
+
+
+@dataclass
+class Release:
+    """What happened to an object released beside a bowl (:func:`release_beside`): the release's collision
+    (its depth, m), and after the simulation its pose, speed, contacts and fall (its centre of mass, m)."""
+
+    collision: bool
+    penetration: float
+    T_world_from_object_final: np.ndarray
+    com_final: np.ndarray
+    speed: float = 0.0
+    on_table: bool = False
+    on_bowl: bool = False
+    drop: float = 0.0
+
+
+def release_beside(obj: ObjectAsset, bowl: ObjectAsset, T_world_from_obj: np.ndarray, T_world_from_bowl: np.ndarray,
+                   config: ReleaseConfig) -> Release:
+    """Release ``obj`` (dynamic, its convex parts, ``config.mass``) at rest at ``T_world_from_obj`` beside the
+    static ``bowl`` at ``T_world_from_bowl`` (4, 4 each; one fresh DIRECT client): a collision at the release
+    (deeper than ``penetration_tol`` into the bowl or the table) ends it there; otherwise ``sim_s`` seconds of
+    simulation."""
+    from semcorr.sim.world import SimWorld
+
+    T_o, T_b = np.asarray(T_world_from_obj, float), np.asarray(T_world_from_bowl, float)
+    with SimWorld(timestep=config.timestep) as world:
+        body_b = world.add_object(bowl, T_b)
+        body = world.add_object(obj, T_o, dynamic=True, mass=config.mass)
+        world.client.changeDynamics(body, -1, rollingFriction=config.rolling_friction)
+        depth = max(world.penetration(body, body_b), world.penetration(body, world.table))
+        com0 = np.asarray(world.client.getBasePositionAndOrientation(body)[0])
+        if depth > config.penetration_tol:
+            return Release(True, depth, T_o, com0)
+        world.step(config.sim_s)
+        com1 = np.asarray(world.client.getBasePositionAndOrientation(body)[0])
+        return Release(False, depth, world.pose(body), com1,
+                       speed=float(np.linalg.norm(world.client.getBaseVelocity(body)[0])),
+                       on_table=world.in_contact(body, world.table, config.contact_tol),
+                       on_bowl=world.in_contact(body, body_b, config.contact_tol), drop=float(com0[2] - com1[2]))
+
+
+@dataclass(frozen=True)
+class PlaceConfig(ReleaseConfig):
+    #: a real fruit stops; a frictionless ball rolls on
     rolling_friction: float = 0.002
 
 
@@ -269,28 +324,16 @@ def evaluate_place(fruit: ObjectAsset, bowl: ObjectAsset, T_world_from_fruit: np
     """Release ``fruit`` at ``T_world_from_fruit`` beside ``bowl`` at ``T_world_from_bowl`` (4, 4 each) and
     judge where it comes to rest (see the module docstring)."""
     from semcorr.geometry import transform_points
-    from semcorr.sim.world import SimWorld
 
     t0 = time.perf_counter()
-    T_f, T_b = np.asarray(T_world_from_fruit, float), np.asarray(T_world_from_bowl, float)
     b = bowl_params(bowl)
-    with SimWorld(timestep=config.timestep) as world:
-        body_b = world.add_object(bowl, T_b)
-        body_f = world.add_object(fruit, T_f, dynamic=True, mass=config.mass)
-        world.client.changeDynamics(body_f, -1, rollingFriction=config.rolling_friction)
-        depth = max(world.penetration(body_f, body_b), world.penetration(body_f, world.table))
-        if depth > config.penetration_tol:
-            return PlaceResult(0.0, False, False, False, True, 0.0, depth, T_f, time.perf_counter() - t0)
-        com0 = np.asarray(world.client.getBasePositionAndOrientation(body_f)[0])
-        world.step(config.sim_s)
-        com1 = np.asarray(world.client.getBasePositionAndOrientation(body_f)[0])
-        speed = float(np.linalg.norm(world.client.getBaseVelocity(body_f)[0]))
-        on_table = world.in_contact(body_f, world.table, config.contact_tol)
-        on_bowl = world.in_contact(body_f, body_b, config.contact_tol)
-        final = world.pose(body_f)
-    c = transform_points(np.linalg.inv(T_b), com1[None])[0]  # centre of mass in the bowl's frame
+    r = release_beside(fruit, bowl, T_world_from_fruit, T_world_from_bowl, config)
+    if r.collision:
+        return PlaceResult(0.0, False, False, False, True, 0.0, r.penetration, r.T_world_from_object_final,
+                           time.perf_counter() - t0)
+    c = transform_points(np.linalg.inv(np.asarray(T_world_from_bowl, float)), r.com_final[None])[0]  # bowl frame
     inside = bool(b.floor < c[2] < b.height and np.hypot(c[0], c[1]) < float(b.inner_radius(c[2])))
-    at_rest = speed < config.rest_speed
-    drop = float(com0[2] - com1[2])
-    ok = inside and on_bowl and not on_table and at_rest and drop <= config.max_drop
-    return PlaceResult(float(ok), inside, on_table, at_rest, False, drop, depth, final, time.perf_counter() - t0)
+    at_rest = r.speed < config.rest_speed
+    ok = inside and r.on_bowl and not r.on_table and at_rest and r.drop <= config.max_drop
+    return PlaceResult(float(ok), inside, r.on_table, at_rest, False, r.drop, r.penetration,
+                       r.T_world_from_object_final, time.perf_counter() - t0)

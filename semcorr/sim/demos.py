@@ -150,17 +150,18 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
         T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
-    elif task == "bowl":
+    elif task in ("bowl", "stack"):
         from semcorr.sim.bowl import place_pose
+        from semcorr.sim.stack import stack_pose
 
         T_b = _place(b, xy_b, R_b, clearance=0.0)
-        T_goal = place_pose(a, b, T_b)
+        T_goal = (place_pose if task == "bowl" else stack_pose)(a, b, T_b)
     else:
         peg = int(rng.integers(len(rack.pegs)))
         T_goal = hang_pose(a, rack, T_b, peg=peg)
         extra["peg"] = peg
     target = 0.5 * (T_a[:3, 3] + T_b[:3, 3])
-    target[2] = {"pour": 0.08, "bowl": 0.05}.get(task, 0.12)
+    target[2] = {"pour": 0.08, "bowl": 0.05, "stack": 0.05}.get(task, 0.12)
     camera = Camera.table_view(distance=rng.uniform(0.95, 1.1) if task == "rack" else rng.uniform(0.8, 1.0),
                                elevation_deg=rng.uniform(38, 55), azimuth_deg=-90 + rng.uniform(-30, 30),
                                target=tuple(target))
@@ -256,6 +257,18 @@ def make_bowl_scene(fruit: ObjectAsset, bowl: ObjectAsset, seed: int = 0, config
     return _scene("bowl", fruit, bowl, seed, config)
 
 
+def make_stack_demo(cup: ObjectAsset, bowl: ObjectAsset, seed: int = 0,
+                    config: DemoConfig = DemoConfig()) -> Demonstration:
+    """A stack demonstration: the cup moves from its initial pose to nest in the bowl
+    (:func:`semcorr.sim.stack.stack_pose`)."""
+    return _demo("stack", cup, bowl, seed, config)
+
+
+def make_stack_scene(cup: ObjectAsset, bowl: ObjectAsset, seed: int = 0, config: DemoConfig = DemoConfig()) -> Scene:
+    """A novel stack scene (initial frame only); ``meta["T_world_from_a_goal"]`` is the oracle pose."""
+    return _scene("stack", cup, bowl, seed, config)
+
+
 def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset:
     """The asset described in ``meta["asset_a"]``/``["asset_b"]``; regenerated (same seed) into ``cache_dir``
     when its files are gone (e.g. a demo copied to another machine)."""
@@ -267,10 +280,10 @@ def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset
         return generate_mug(m["family"], m["index"], m["seed"], cache_dir)
     if asset.kind == "rack" and {"index", "seed"} <= m.keys():
         return generate_rack(m["index"], m["seed"], cache_dir, n_pegs=len(asset.params["pegs"]))
-    if asset.kind in ("fruit", "bowl") and {"family", "index", "seed"} <= m.keys():
-        from semcorr.sim import bowl
+    if asset.kind in ("fruit", "bowl", "cup") and {"family", "index", "seed"} <= m.keys():
+        from semcorr.sim import bowl, stack
 
-        make = bowl.generate_fruit if asset.kind == "fruit" else bowl.generate_bowl
+        make = {"fruit": bowl.generate_fruit, "bowl": bowl.generate_bowl, "cup": stack.generate_cup}[asset.kind]
         return make(m["family"], m["index"], m["seed"], cache_dir)
     raise ValueError(f"asset {asset.name!r}: {asset.mesh_path} is missing and cannot be regenerated "
                      "(user objects must keep their files)")
