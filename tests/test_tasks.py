@@ -192,3 +192,20 @@ def test_the_task_flags_join_the_bench_and_are_checked():
         broken = type("Broken", (base,), {"add_arguments": classmethod(add)})
         with pytest.raises(AssertionError, match=message):
             check_task_flags(broken)
+
+
+def test_only_the_tasks_own_flags_become_its_options():
+    """An init argument that shares its name with a bench flag (here `seeds`) is not taken from the bench's
+    value: only the task's own flags (add_arguments) become its options."""
+    import argparse
+
+    base = TASKS.load("mug-pour")
+
+    class WithSeeds(base):
+        def __init__(self, pour_approach: str = "away_from_handle", seeds: int = 1) -> None:
+            super().__init__(pour_approach)
+            self.seeds = seeds
+
+    assert WithSeeds.options_from_arguments(argparse.Namespace(seeds=5, pour_approach=None)) == {}
+    given = argparse.Namespace(seeds=5, pour_approach="toward_manipulator")
+    assert WithSeeds.options_from_arguments(given) == {"pour_approach": "toward_manipulator"}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import inspect
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, Protocol
 
@@ -95,11 +94,12 @@ class Task(Contract, ABC):
 
     @classmethod
     def options_from_arguments(cls, ns: argparse.Namespace) -> dict[str, Any]:
-        """The init arguments that the parsed flags ``ns`` give: by default each init argument whose flag was
-        given (not None). Raise ``ValueError`` naming the flag for a bad value (the bench shows it as an input
-        error)."""
-        params = inspect.signature(cls).parameters
-        return {k: getattr(ns, k) for k in params if getattr(ns, k, None) is not None}
+        """The init arguments that the parsed flags ``ns`` give: by default the value of each of the task's own
+        flags (:meth:`add_arguments`) that was given (not None), under its ``dest``. Raise ``ValueError`` naming
+        the flag for a bad value (the bench shows it as an input error)."""
+        own = argparse.ArgumentParser(add_help=False)
+        cls.add_arguments(own)
+        return {a.dest: getattr(ns, a.dest) for a in own._actions if getattr(ns, a.dest, None) is not None}
 
     def max_pairs(self, n_objects: int) -> int | None:
         """How many pairs :meth:`pairs` gives for a family of ``n_objects`` objects, at most (the bench tests no
