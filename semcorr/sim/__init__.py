@@ -1,5 +1,5 @@
 """PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; place-in-bowl,
-stack), on generated assets.
+stack, organiser), on generated assets.
 
 * :mod:`~semcorr.sim.assets` — procedural mugs (``"train"`` / ``"test"`` families), racks, user meshes; cached.
 * :mod:`~semcorr.sim.textures` — random image textures.
@@ -8,6 +8,7 @@ stack), on generated assets.
 * :mod:`~semcorr.sim.pour`, :mod:`~semcorr.sim.rack` — evaluators.
 * :mod:`~semcorr.sim.bowl` — place-in-bowl: procedural fruits and bowls, its oracle and its evaluator.
 * :mod:`~semcorr.sim.stack` — stack: procedural cups nested into those bowls, its oracle and its evaluator.
+* :mod:`~semcorr.sim.organiser` — organiser: a box into the one compartment of a tray that fits it.
 * :mod:`~semcorr.sim.demos` — demonstrations and novel scenes as :class:`semcorr.types.Demonstration` / ``Scene``.
 
 The main functions are re-exported here and imported on first use.
@@ -37,6 +38,8 @@ _EXPORTS = {
     "place_pose": "bowl", "evaluate_place": "bowl", "PlaceConfig": "bowl",
     "make_stack_demo": "demos", "make_stack_scene": "demos", "generate_cup": "stack", "stack_pose": "stack",
     "evaluate_stack": "stack", "StackConfig": "stack",
+    "make_organiser_demo": "demos", "make_organiser_scene": "demos", "generate_organiser": "organiser",
+    "insert_pose": "organiser", "evaluate_insert": "organiser", "InsertConfig": "organiser",
 }
 
 

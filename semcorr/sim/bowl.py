@@ -37,7 +37,8 @@ from semcorr.sim.textures import random_texture, save_texture
 #: bumped when the generated fruits or bowls change (their cache folders are keyed by it)
 BOWL_GENERATOR_VERSION = 1
 FAMILIES = ("train", "test")
-_FAMILY_ID = {"train": 11, "test": 12}
+#: seed stream of each family of the bowl tasks' objects (distinct from the mugs')
+FAMILY_ID = {"train": 11, "test": 12}
 
 #: (low, high) per family of each fruit parameter (metres; ``elongation`` = height / (2 · radius))
 FRUIT_RANGES = {
@@ -88,23 +89,25 @@ class BowlParams:
         return np.where(z < self.floor, 0.0, self.outer_radius(z) - self.wall)
 
 
-def _draw(ranges: dict, rng: np.random.Generator) -> dict:
+def draw_uniform(ranges: dict, rng: np.random.Generator) -> dict:
+    """Each parameter of ``ranges`` ({name: (low, high)}) drawn uniformly from ``rng``."""
     return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()}
 
 
 def sample_fruit_params(family: str, index: int, seed: int = 0) -> FruitParams:
     """Fruit ``index`` of ``family`` for ``seed``: uniform in :data:`FRUIT_RANGES`, independent per index."""
-    _check_family(family)
-    return FruitParams(family, **_draw(FRUIT_RANGES[family], np.random.default_rng([seed, _FAMILY_ID[family], index, 1])))
+    check_family(family)
+    return FruitParams(family, **draw_uniform(FRUIT_RANGES[family], np.random.default_rng([seed, FAMILY_ID[family], index, 1])))
 
 
 def sample_bowl_params(family: str, index: int, seed: int = 0) -> BowlParams:
     """Bowl ``index`` of ``family`` for ``seed``: uniform in :data:`BOWL_RANGES`, independent per index."""
-    _check_family(family)
-    return BowlParams(family, **_draw(BOWL_RANGES[family], np.random.default_rng([seed, _FAMILY_ID[family], index, 2])))
+    check_family(family)
+    return BowlParams(family, **draw_uniform(BOWL_RANGES[family], np.random.default_rng([seed, FAMILY_ID[family], index, 2])))
 
 
-def _check_family(family: str) -> None:
+def check_family(family: str) -> None:
+    """ValueError unless ``family`` is one of :data:`FAMILIES`."""
     if family not in FAMILIES:
         raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
 
@@ -170,7 +173,7 @@ def _key(params) -> str:
 
 
 #: the texture stream of each kind of generated object (so a fruit and a bowl of one index differ)
-TEXTURE_STREAM = {"fruit": 7, "bowl": 8, "cup": 9}
+TEXTURE_STREAM = {"fruit": 7, "bowl": 8, "cup": 9, "box": 10, "tray": 11}
 
 
 def generate_asset(kind: str, params, mesh, parts, family: str, index: int, seed: int, cache_dir,
@@ -191,7 +194,7 @@ def generate_asset(kind: str, params, mesh, parts, family: str, index: int, seed
     m = mesh()
     atomic_write_text(folder / "mesh.obj", obj_text(m.vertices, m.faces, cylindrical_uv(m.vertices, height)))
     parts_path = atomic_write_text(folder / "parts.obj", parts_obj_text(parts())) if parts is not None else None
-    rng = np.random.default_rng([seed, _FAMILY_ID[family], index, TEXTURE_STREAM[kind]])
+    rng = np.random.default_rng([seed, FAMILY_ID[family], index, TEXTURE_STREAM[kind]])
     tex = save_texture(random_texture(rng), folder / "texture.png")
     asset = ObjectAsset(name, kind, folder / "mesh.obj", parts_path, tex, None, dataclasses.asdict(params),
                         {"family": family, "index": index, "seed": seed, "generator_version": BOWL_GENERATOR_VERSION,
@@ -256,7 +259,7 @@ class ReleaseConfig:
 
 @dataclass
 class Release:
-    """What happened to an object released beside a bowl (:func:`release_beside`): the release's collision
+    """What happened to an object released beside a support (:func:`release_beside`): the release's collision
     (its depth, m), and after the simulation its pose, speed, contacts and fall (its centre of mass, m)."""
 
     collision: bool
@@ -265,21 +268,21 @@ class Release:
     com_final: np.ndarray
     speed: float = 0.0
     on_table: bool = False
-    on_bowl: bool = False
+    on_support: bool = False
     drop: float = 0.0
 
 
-def release_beside(obj: ObjectAsset, bowl: ObjectAsset, T_world_from_obj: np.ndarray, T_world_from_bowl: np.ndarray,
-                   config: ReleaseConfig) -> Release:
+def release_beside(obj: ObjectAsset, support: ObjectAsset, T_world_from_obj: np.ndarray,
+                   T_world_from_support: np.ndarray, config: ReleaseConfig) -> Release:
     """Release ``obj`` (dynamic, its convex parts, ``config.mass``) at rest at ``T_world_from_obj`` beside the
-    static ``bowl`` at ``T_world_from_bowl`` (4, 4 each; one fresh DIRECT client): a collision at the release
-    (deeper than ``penetration_tol`` into the bowl or the table) ends it there; otherwise ``sim_s`` seconds of
-    simulation."""
+    static ``support`` (a bowl, a tray: its concave mesh) at ``T_world_from_support`` (4, 4 each; one fresh
+    DIRECT client): a collision at the release (deeper than ``penetration_tol`` into the support or the table)
+    ends it there; otherwise ``sim_s`` seconds of simulation."""
     from semcorr.sim.world import SimWorld
 
-    T_o, T_b = np.asarray(T_world_from_obj, float), np.asarray(T_world_from_bowl, float)
+    T_o, T_b = np.asarray(T_world_from_obj, float), np.asarray(T_world_from_support, float)
     with SimWorld(timestep=config.timestep) as world:
-        body_b = world.add_object(bowl, T_b)
+        body_b = world.add_object(support, T_b)
         body = world.add_object(obj, T_o, dynamic=True, mass=config.mass)
         world.client.changeDynamics(body, -1, rollingFriction=config.rolling_friction)
         depth = max(world.penetration(body, body_b), world.penetration(body, world.table))
@@ -291,7 +294,61 @@ def release_beside(obj: ObjectAsset, bowl: ObjectAsset, T_world_from_obj: np.nda
         return Release(False, depth, world.pose(body), com1,
                        speed=float(np.linalg.norm(world.client.getBaseVelocity(body)[0])),
                        on_table=world.in_contact(body, world.table, config.contact_tol),
-                       on_bowl=world.in_contact(body, body_b, config.contact_tol), drop=float(com0[2] - com1[2]))
+                       on_support=world.in_contact(body, body_b, config.contact_tol), drop=float(com0[2] - com1[2]))
+
+
+@dataclass
+class Verdict:
+    """A bowl task's judgement of one release: ``success`` (1/0); ``findings``, the task's own yes/no answers
+    about where the object ended (e.g. ``inside``, ``nested``, ``in_target``; also readable as attributes); and
+    what every such task reports: a collision at the release, contact with the table, at rest, the fall and the
+    final tilt from upright (deg)."""
+
+    success: float
+    findings: dict
+    touches_table: bool
+    at_rest: bool
+    collision: bool
+    drop: float
+    tilt_deg: float
+    penetration: float
+    T_world_from_object_final: np.ndarray
+    wall_s: float
+
+    def __getattr__(self, name: str):
+        findings = self.__dict__.get("findings", {})
+        if name in findings:
+            return findings[name]
+        raise AttributeError(f"{type(self).__name__} has no attribute {name!r}")
+
+    def outcome(self) -> dict:
+        """Where the object ended (JSON)."""
+        return {"collision": bool(self.collision), **{k: bool(v) for k, v in self.findings.items()},
+                "touches_table": bool(self.touches_table), "at_rest": bool(self.at_rest),
+                "drop_mm": round(1000 * float(self.drop), 1), "final_tilt_deg": round(float(self.tilt_deg), 1)}
+
+
+def judge(release: Release, T_world_from_support: np.ndarray, config: ReleaseConfig, t0: float, placed,
+          max_tilt_deg: float = 180.0) -> Verdict:
+    """The :class:`Verdict` on ``release``: ``placed(T_support_from_object_final, com_in_support)`` gives the
+    task's findings (a dict of yes/no, the first of them the one success needs); success also needs the object at
+    rest, touching the support and not the table, tilted at most ``max_tilt_deg`` and fallen at most
+    ``config.max_drop``. A collision at the release scores 0 with every finding False."""
+    from semcorr.geometry import transform_points
+
+    T_sw = np.linalg.inv(np.asarray(T_world_from_support, float))
+    if release.collision:
+        findings = {k: False for k in placed(None, None)}
+        return Verdict(0.0, findings, False, False, True, 0.0, 0.0, release.penetration,
+                       release.T_world_from_object_final, time.perf_counter() - t0)
+    T = T_sw @ release.T_world_from_object_final
+    findings = placed(T, transform_points(T_sw, release.com_final[None])[0])
+    tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+    at_rest = release.speed < config.rest_speed
+    ok = (next(iter(findings.values())) and tilt <= max_tilt_deg and release.on_support and not release.on_table
+          and at_rest and release.drop <= config.max_drop)
+    return Verdict(float(ok), findings, release.on_table, at_rest, False, release.drop, tilt, release.penetration,
+                   release.T_world_from_object_final, time.perf_counter() - t0)
 
 
 @dataclass(frozen=True)
@@ -300,40 +357,18 @@ class PlaceConfig(ReleaseConfig):
     rolling_friction: float = 0.002
 
 
-@dataclass
-class PlaceResult:
-    success: float  # 1.0 or 0.0
-    inside: bool  # centre of mass inside the cavity, below the rim
-    touches_table: bool
-    at_rest: bool
-    collision: bool
-    drop: float  # how far the centre of mass fell (m)
-    penetration: float
-    T_world_from_fruit_final: np.ndarray
-    wall_s: float
-
-    def outcome(self) -> dict:
-        """Where the fruit ended."""
-        return {"collision": bool(self.collision), "inside": bool(self.inside),
-                "touches_table": bool(self.touches_table), "at_rest": bool(self.at_rest),
-                "drop_mm": round(1000 * float(self.drop), 1)}
-
-
 def evaluate_place(fruit: ObjectAsset, bowl: ObjectAsset, T_world_from_fruit: np.ndarray,
-                   T_world_from_bowl: np.ndarray, config: PlaceConfig = PlaceConfig()) -> PlaceResult:
+                   T_world_from_bowl: np.ndarray, config: PlaceConfig = PlaceConfig()) -> Verdict:
     """Release ``fruit`` at ``T_world_from_fruit`` beside ``bowl`` at ``T_world_from_bowl`` (4, 4 each) and
-    judge where it comes to rest (see the module docstring)."""
-    from semcorr.geometry import transform_points
-
+    judge where it comes to rest (see the module docstring); findings: ``inside`` (its centre of mass inside the
+    cavity, below the rim)."""
     t0 = time.perf_counter()
     b = bowl_params(bowl)
-    r = release_beside(fruit, bowl, T_world_from_fruit, T_world_from_bowl, config)
-    if r.collision:
-        return PlaceResult(0.0, False, False, False, True, 0.0, r.penetration, r.T_world_from_object_final,
-                           time.perf_counter() - t0)
-    c = transform_points(np.linalg.inv(np.asarray(T_world_from_bowl, float)), r.com_final[None])[0]  # bowl frame
-    inside = bool(b.floor < c[2] < b.height and np.hypot(c[0], c[1]) < float(b.inner_radius(c[2])))
-    at_rest = r.speed < config.rest_speed
-    ok = inside and r.on_bowl and not r.on_table and at_rest and r.drop <= config.max_drop
-    return PlaceResult(float(ok), inside, r.on_table, at_rest, False, r.drop, r.penetration,
-                       r.T_world_from_object_final, time.perf_counter() - t0)
+
+    def placed(T, c):
+        if c is None:
+            return {"inside": False}
+        return {"inside": bool(b.floor < c[2] < b.height and np.hypot(c[0], c[1]) < float(b.inner_radius(c[2])))}
+
+    return judge(release_beside(fruit, bowl, T_world_from_fruit, T_world_from_bowl, config), T_world_from_bowl,
+                 config, t0, placed)

@@ -129,6 +129,10 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
         raise ValueError(f"DemoConfig.rack_placement must be one of {RACK_PLACEMENTS}, got {cfg.rack_placement!r}")
     rack = rack_params(b) if task == "rack" else None
     sep = cfg.min_separation if rack is None else max(cfg.min_separation, rack.base_half + 0.15)
+    if task == "organiser":  # clear of the tray's corners
+        from semcorr.sim.organiser import tray_radius
+
+        sep = max(sep, tray_radius(b) + 0.06)
     xy_b = rng.uniform(-w, w, 2)
     fixed = rack is not None and cfg.rack_placement == "fixed"
     if fixed:
@@ -150,6 +154,11 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
         T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
+    elif task == "organiser":
+        from semcorr.sim.organiser import insert_pose
+
+        T_b = _place(b, xy_b, R_b, clearance=0.0)
+        T_goal = insert_pose(a, b, T_b)
     elif task in ("bowl", "stack"):
         from semcorr.sim.bowl import place_pose
         from semcorr.sim.stack import stack_pose
@@ -161,7 +170,7 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
         T_goal = hang_pose(a, rack, T_b, peg=peg)
         extra["peg"] = peg
     target = 0.5 * (T_a[:3, 3] + T_b[:3, 3])
-    target[2] = {"pour": 0.08, "bowl": 0.05, "stack": 0.05}.get(task, 0.12)
+    target[2] = {"pour": 0.08, "bowl": 0.05, "stack": 0.05, "organiser": 0.04}.get(task, 0.12)
     camera = Camera.table_view(distance=rng.uniform(0.95, 1.1) if task == "rack" else rng.uniform(0.8, 1.0),
                                elevation_deg=rng.uniform(38, 55), azimuth_deg=-90 + rng.uniform(-30, 30),
                                target=tuple(target))
@@ -269,6 +278,19 @@ def make_stack_scene(cup: ObjectAsset, bowl: ObjectAsset, seed: int = 0, config:
     return _scene("stack", cup, bowl, seed, config)
 
 
+def make_organiser_demo(box: ObjectAsset, tray: ObjectAsset, seed: int = 0,
+                        config: DemoConfig = DemoConfig()) -> Demonstration:
+    """An organiser demonstration: the box moves from its initial pose into the tray's target compartment
+    (:func:`semcorr.sim.organiser.insert_pose`)."""
+    return _demo("organiser", box, tray, seed, config)
+
+
+def make_organiser_scene(box: ObjectAsset, tray: ObjectAsset, seed: int = 0,
+                         config: DemoConfig = DemoConfig()) -> Scene:
+    """A novel organiser scene (initial frame only); ``meta["T_world_from_a_goal"]`` is the oracle pose."""
+    return _scene("organiser", box, tray, seed, config)
+
+
 def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset:
     """The asset described in ``meta["asset_a"]``/``["asset_b"]``; regenerated (same seed) into ``cache_dir``
     when its files are gone (e.g. a demo copied to another machine)."""
@@ -280,6 +302,10 @@ def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset
         return generate_mug(m["family"], m["index"], m["seed"], cache_dir)
     if asset.kind == "rack" and {"index", "seed"} <= m.keys():
         return generate_rack(m["index"], m["seed"], cache_dir, n_pegs=len(asset.params["pegs"]))
+    if asset.kind in ("box", "tray") and {"family", "index", "seed"} <= m.keys():
+        from semcorr.sim.organiser import generate_organiser
+
+        return generate_organiser(m["family"], m["index"], m["seed"], cache_dir)[asset.kind == "tray"]
     if asset.kind in ("fruit", "bowl", "cup") and {"family", "index", "seed"} <= m.keys():
         from semcorr.sim import bowl, stack
 

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from semcorr.sim.assets import ObjectAsset
-from semcorr.sim.bowl import (_FAMILY_ID, BowlParams, ReleaseConfig, _check_family, _draw, bowl_params,
-                              generate_asset, make_bowl_mesh, release_beside)
+from semcorr.sim.bowl import (FAMILY_ID, BowlParams, ReleaseConfig, Verdict, check_family, draw_uniform, bowl_params,
+                              generate_asset, judge, make_bowl_mesh, release_beside)
 
 #: (low, high) per family of each cup parameter (metres): a little smaller than the bowls of the family, so that
 #: a cup rests on a bowl's wall, off its floor (3.8–22 mm above it over the 25 train pairs, 4.8–34 mm over the test
@@ -39,8 +39,8 @@ CUP_RANGES = {
 
 def sample_cup_params(family: str, index: int, seed: int = 0) -> BowlParams:
     """Cup ``index`` of ``family`` for ``seed``: uniform in :data:`CUP_RANGES`, independent per index."""
-    _check_family(family)
-    return BowlParams(family, **_draw(CUP_RANGES[family], np.random.default_rng([seed, _FAMILY_ID[family], index, 3])))
+    check_family(family)
+    return BowlParams(family, **draw_uniform(CUP_RANGES[family], np.random.default_rng([seed, FAMILY_ID[family], index, 3])))
 
 
 def shell_convex_parts(p: BowlParams, sections: int = 16, levels: int = 6) -> list[np.ndarray]:
@@ -95,41 +95,20 @@ class StackConfig(ReleaseConfig):
     max_offset: float = 0.015  # m, the cup's bottom centre from the bowl's axis
 
 
-@dataclass
-class StackResult:
-    success: float  # 1.0 or 0.0
-    nested: bool
-    touches_table: bool
-    at_rest: bool
-    collision: bool
-    drop: float
-    tilt_deg: float
-    penetration: float
-    T_world_from_cup_final: np.ndarray
-    wall_s: float
-
-    def outcome(self) -> dict:
-        """Where the cup ended."""
-        return {"collision": bool(self.collision), "nested": bool(self.nested),
-                "touches_table": bool(self.touches_table), "at_rest": bool(self.at_rest),
-                "drop_mm": round(1000 * float(self.drop), 1), "final_tilt_deg": round(float(self.tilt_deg), 1)}
-
-
 def evaluate_stack(cup: ObjectAsset, bowl: ObjectAsset, T_world_from_cup: np.ndarray,
-                   T_world_from_bowl: np.ndarray, config: StackConfig = StackConfig()) -> StackResult:
+                   T_world_from_bowl: np.ndarray, config: StackConfig = StackConfig()) -> Verdict:
     """Release ``cup`` at ``T_world_from_cup`` beside ``bowl`` at ``T_world_from_bowl`` (4, 4 each) and judge
-    whether it comes to rest nested in the bowl (see the module docstring)."""
+    whether it comes to rest nested in the bowl (see the module docstring); findings: ``nested`` (upright within
+    ``max_tilt_deg``, its bottom centre near the bowl's axis and below its rim)."""
     t0 = time.perf_counter()
     b = bowl_params(bowl)
-    r = release_beside(cup, bowl, T_world_from_cup, T_world_from_bowl, config)
-    if r.collision:
-        return StackResult(0.0, False, False, False, True, 0.0, 0.0, r.penetration, r.T_world_from_object_final,
-                           time.perf_counter() - t0)
-    T_bc = np.linalg.inv(np.asarray(T_world_from_bowl, float)) @ r.T_world_from_object_final  # in the bowl's frame
-    tilt = float(np.degrees(np.arccos(np.clip(T_bc[2, 2], -1.0, 1.0))))
-    nested = bool(tilt <= config.max_tilt_deg and np.hypot(*T_bc[:2, 3]) <= config.max_offset
-                  and T_bc[2, 3] < b.height)
-    at_rest = r.speed < config.rest_speed
-    ok = nested and r.on_bowl and not r.on_table and at_rest and r.drop <= config.max_drop
-    return StackResult(float(ok), nested, r.on_table, at_rest, False, r.drop, tilt, r.penetration,
-                       r.T_world_from_object_final, time.perf_counter() - t0)
+
+    def placed(T, c):
+        if T is None:
+            return {"nested": False}
+        tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
+        return {"nested": bool(tilt <= config.max_tilt_deg and np.hypot(*T[:2, 3]) <= config.max_offset
+                               and T[2, 3] < b.height)}
+
+    return judge(release_beside(cup, bowl, T_world_from_cup, T_world_from_bowl, config), T_world_from_bowl, config,
+                 t0, placed)
