@@ -44,7 +44,7 @@ class Task(Contract, ABC):
     Optional hooks, with defaults that suit any task (the bench's runner, records and report are task-agnostic
     and call them): :meth:`add_arguments` / :meth:`options_from_arguments` (the task's own ``semcorr bench
     TASK`` flags, which become its init arguments), :meth:`describe` (its settings in the report),
-    :meth:`check_test_objects` (what a user objects file must give), :meth:`prediction_details` and
+    :meth:`max_pairs` and :meth:`check_test_objects` (what a user objects file gives and must give), :meth:`prediction_details` and
     :meth:`training_details` (extra fields of the per-prediction and per-run records) and :meth:`diagnostics`
     / :meth:`diagnostics_table` (its failure-analysis columns in ``results.json`` and ``results.md``).
     """
