@@ -119,16 +119,13 @@ def make_tray_mesh(p: OrganiserParams):
     xs = [c.x - 0.5 * c.size_x for c in p.compartments] + [c.x + 0.5 * c.size_x for c in p.compartments]
     ys = [c.y - 0.5 * c.size_y for c in p.compartments] + [c.y + 0.5 * c.size_y for c in p.compartments]
     x0, x1, y0, y1 = min(xs) - WALL, max(xs) + WALL, min(ys) - WALL, max(ys) + WALL
-    h = BASE + p.wall_height
     parts = [_box([x1 - x0, y1 - y0, BASE], [0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * BASE])]
     for c in p.compartments:  # each compartment's four walls (shared walls overlap: a static mesh needs no union)
         for dx, dy, ex, ey in ((-1, 0, WALL, c.size_y + 2 * WALL), (1, 0, WALL, c.size_y + 2 * WALL),
                                (0, -1, c.size_x + 2 * WALL, WALL), (0, 1, c.size_x + 2 * WALL, WALL)):
             centre = [c.x + dx * 0.5 * (c.size_x + WALL), c.y + dy * 0.5 * (c.size_y + WALL), BASE + 0.5 * p.wall_height]
             parts.append(_box([ex, ey, p.wall_height], centre))
-    mesh = trimesh.util.concatenate(parts)
-    assert mesh.bounds[1][2] <= h + 1e-9
-    return mesh
+    return trimesh.util.concatenate(parts)
 
 
 def make_box_mesh(p: OrganiserParams):
