@@ -43,8 +43,20 @@ def diagnostics(task, runs: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {"predictions": len(details), "collisions": sum(bool(d.get("collision")) for d in details)}
     fit = [f for r in runs for f in r.get("train_fit") or []]  # absent from records of earlier versions
     for key in ("rot_err_deg", "trans_err_mm"):
-        out[f"train_fit_median_{key}"] = round(float(np.median([f[key] for f in fit])), 1) if fit else None
+        out[f"train_fit_median_{key}"] = median_or_none(f[key] for f in fit)
     return {**out, **task.diagnostics(runs, details)}
+
+
+def median_or_none(values, digits: int = 1) -> float | None:
+    """The median of ``values`` rounded to ``digits`` (None when there are none): a failure-analysis figure."""
+    values = list(values)
+    return round(float(np.median(values)), digits) if values else None
+
+
+def mean_or_none(values, digits: int = 3) -> float | None:
+    """The mean of ``values`` rounded to ``digits`` (None when there are none)."""
+    values = list(values)
+    return round(float(np.mean(values)), digits) if values else None
 
 
 def percent(value: float | None) -> str:

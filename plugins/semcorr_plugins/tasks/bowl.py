@@ -19,10 +19,6 @@ from semcorr.contracts.task import Task, TaskResult
 FAMILIES = ("train", "test")
 
 
-def _median(values) -> float | None:
-    values = list(values)
-    return round(float(np.median(values)), 1) if values else None
-
 
 class _BowlTask(Task):
     """What the bowl tasks share: every (manipulator, bowl) pair of a family's generated objects, the scenes of
@@ -102,9 +98,11 @@ class _BowlTask(Task):
     def diagnostics(self, runs: list[dict[str, Any]], details: list[dict[str, Any]]) -> dict[str, Any]:
         """Medians of the horizontal offset from the bowl's axis, of the absolute height error and of the tilt;
         how many manipulators ended in the bowl and on the table."""
-        return {"median_offset_mm": _median(d["offset_mm"] for d in details if "offset_mm" in d),
-                "median_abs_height_err_mm": _median(abs(d["height_err_mm"]) for d in details if "height_err_mm" in d),
-                "median_tilt_deg": _median(d["tilt_deg"] for d in details if "tilt_deg" in d),
+        from semcorr.bench.report import median_or_none
+
+        return {"median_offset_mm": median_or_none(d["offset_mm"] for d in details if "offset_mm" in d),
+                "median_abs_height_err_mm": median_or_none(abs(d["height_err_mm"]) for d in details if "height_err_mm" in d),
+                "median_tilt_deg": median_or_none(d["tilt_deg"] for d in details if "tilt_deg" in d),
                 self._in_bowl: sum(bool(d.get(self._in_bowl)) for d in details),
                 "touches_table": sum(bool(d.get("touches_table")) for d in details)}
 

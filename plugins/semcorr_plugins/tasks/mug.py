@@ -30,14 +30,6 @@ def _mugs(family: str, n: int) -> list[Any]:
     return generate_mugs(family, n, seed=0) if family in FAMILIES else user_objects_from_file(family)
 
 
-def _median(values) -> float | None:
-    values = list(values)
-    return round(float(np.median(values)), 1) if values else None
-
-
-def _mean(values, digits: int = 3) -> float | None:
-    values = list(values)
-    return round(float(np.mean(values)), digits) if values else None
 
 
 class _SimTask(Task):
@@ -197,13 +189,15 @@ class MugPour(_SimTask):
     def diagnostics(self, runs: list[dict[str, Any]], details: list[dict[str, Any]]) -> dict[str, Any]:
         """Median mouth offset (mm) and absolute tilt error (deg) on the test pairs and on the models' own
         training pairs (``train_pour_fit``), the mean share of balls left in A and spilled."""
+        from semcorr.bench.report import mean_or_none, median_or_none
+
         pour_fit = [f for r in runs for f in (r.get("train_pour_fit") or {}).get("pairs", [])]
         out: dict[str, Any] = {}
         for key, name in (("mouth_offset_mm", "median_mouth_offset_mm"), ("tilt_err_deg", "median_abs_tilt_err_deg")):
-            out[name] = _median(abs(d[key]) for d in details if key in d)
-            out[f"train_{name}"] = _median(abs(f[key]) for f in pour_fit)
+            out[name] = median_or_none(abs(d[key]) for d in details if key in d)
+            out[f"train_{name}"] = median_or_none(abs(f[key]) for f in pour_fit)
         for key in ("left_in_a", "spilled"):
-            out[f"mean_{key}"] = _mean(d[key] for d in details if key in d)
+            out[f"mean_{key}"] = mean_or_none(d[key] for d in details if key in d)
         return out
 
     def diagnostics_table(self, rows) -> list[str]:
@@ -319,6 +313,8 @@ class MugRack(_SimTask):
     def diagnostics(self, runs: list[dict[str, Any]], details: list[dict[str, Any]]) -> dict[str, Any]:
         """Where the mugs went (on the rack, touching the table), and the success rate on test scenes that see the
         handle within :data:`NEAR_VIEW_DEG` of a training demonstration's view (``near``) or not (``far``)."""
+        from semcorr.bench.report import mean_or_none
+
         out: dict[str, Any] = {"on_rack": sum(bool(d.get("on_rack")) for d in details),
                                "touches_table": sum(bool(d.get("touches_table")) for d in details)}
         split: dict[str, list[float]] = {"near": [], "far": []}
@@ -330,7 +326,7 @@ class MugRack(_SimTask):
                     split["near" if near else "far"].append(float(d["success"]))
         for name, vals in split.items():
             out[f"n_{name}_view"] = len(vals)
-            out[f"success_{name}_view"] = _mean(vals)
+            out[f"success_{name}_view"] = mean_or_none(vals)
         return out
 
     def diagnostics_table(self, rows) -> list[str]:

@@ -16,10 +16,6 @@ from semcorr.contracts.task import Task, TaskResult
 FAMILIES = ("train", "test")
 
 
-def _median(values) -> float | None:
-    values = list(values)
-    return round(float(np.median(values)), 1) if values else None
-
 
 class Organiser(Task):
     """Insert into organiser: one (box, tray) pair per organiser of a family (generated together, the tray
@@ -96,10 +92,12 @@ class Organiser(Task):
         """How often the prediction's origin lies over the target compartment; medians of the offset from its
         centre, of the absolute height error and of the yaw error; how many boxes ended in the target, in another
         compartment, on the table."""
+        from semcorr.bench.report import median_or_none
+
         return {"chose_target": sum(bool(d.get("chose_target")) for d in details),
-                "median_offset_mm": _median(d["offset_mm"] for d in details if "offset_mm" in d),
-                "median_abs_height_err_mm": _median(abs(d["height_err_mm"]) for d in details if "height_err_mm" in d),
-                "median_yaw_err_deg": _median(d["yaw_err_deg"] for d in details if "yaw_err_deg" in d),
+                "median_offset_mm": median_or_none(d["offset_mm"] for d in details if "offset_mm" in d),
+                "median_abs_height_err_mm": median_or_none(abs(d["height_err_mm"]) for d in details if "height_err_mm" in d),
+                "median_yaw_err_deg": median_or_none(d["yaw_err_deg"] for d in details if "yaw_err_deg" in d),
                 "in_target": sum(bool(d.get("in_target")) for d in details),
                 "in_other": sum(bool(d.get("in_other")) for d in details),
                 "touches_table": sum(bool(d.get("touches_table")) for d in details)}
