@@ -98,8 +98,38 @@ def test_listed_by_the_command_line(capsys):
     assert "make-demos" in capsys.readouterr().out
     assert main(["make-demo"]) == 2
     assert "Did you mean `semcorr make-demos`?" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["make-demos", "mug-stack", "--out", "x"])
+    assert main(["make-demos", "mug-stack", "--out", "x"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "task 'mug-stack': not a registered task" in err and "bottle-pour" in err
+
+
+def _registered_tasks() -> list[str]:
+    from semcorr.registry import TASKS
+
+    return TASKS.list()
+
+
+@pytest.mark.parametrize("task", _registered_tasks())
+def test_every_task_records_the_benchmarks_demonstration_as_a_video(task, tmp_path):
+    """Any registered task: the video's first and last frames are the two the bench trains on (its
+    ``demonstration``), the scene is the bench's test scene, and the loaders read both back."""
+    from semcorr.bench.make_demos import make_demos
+    from semcorr.registry import create_task
+
+    out = tmp_path / "demos"
+    manifest = make_demos(task, out, demos=1, scenes=1)
+    demo, scene = load_demonstration(out / "demo_000"), load_scene(out / "scene_000")
+    plugin = create_task(task)
+    a, b = plugin.pairs("train", 5, 1)[0]
+    bench = plugin.demonstration(a, b, 0, "upright")
+    assert len(demo.frames) == 15 and len(bench.frames) == 2 and manifest["demos"][0]["manipulator"] == a.name
+    for mine, theirs in ((demo.frames[0], bench.frames[0]), (demo.frames[-1], bench.frames[-1])):
+        valid = theirs.depth > 0
+        assert np.abs(mine.depth[valid] - theirs.depth[valid]).max() < 0.001  # stored in mm
+    assert np.allclose(demo.poses_a[[0, -1]], bench.poses_a, atol=1e-6)
+    ta, tb = plugin.pairs("test", 5, 1)[0]
+    assert scene.meta["asset_a"]["name"] == ta.name and scene.meta["asset_b"]["name"] == tb.name
+    assert np.allclose(scene.meta["T_world_from_a_goal"], plugin.scene(ta, tb, 1000, "upright").meta["T_world_from_a_goal"])
 
 
 @pytest.mark.slow

@@ -1,12 +1,13 @@
-"""``semcorr make-demos mug-pour|mug-rack``: simulated demonstrations and novel scenes of a benchmark task, in
-the format of ``docs/data-format.md`` (the one a user writes from an RGB-D camera), a few seconds each.
+"""``semcorr make-demos TASK``: simulated demonstrations and novel scenes of a benchmark task (any registered
+``semcorr.tasks`` plugin: mug-pour, mug-rack, bottle-pour, place-in-bowl, stack, organiser), in the format of
+``docs/data-format.md`` (the one a user writes from an RGB-D camera), a few seconds each.
 
-The objects and seeds are the benchmark's (``semcorr bench TASK``, with its default pools: 5 mugs per family;
-Mug-Rack: one rack with one peg at a fixed place): demonstration ``i`` is the benchmark's training pair ``i``
-(training-family mugs, seed ``S + i``), recorded as a video of ``DemoConfig.n_frames`` frames from the first
-pose to the oracle's interaction pose; scene ``j`` is its test pair ``j`` (seed ``S + 1000 + j``): with
-``--family test`` (default) novel test-family mugs, with ``--family train`` the training family's pairs in new
-poses and views. With ``--seed 0`` the first and last frames of ``demo_000`` are those the benchmark trains on.
+The objects and seeds are the benchmark's (``semcorr bench TASK``, with the task's default settings and pools: 5
+objects per family; Mug-Rack: one rack with one peg at a fixed place): demonstration ``i`` is the pool's training
+pair ``i`` (training-family objects, seed ``S + i``), recorded as a video of ``DemoConfig.n_frames`` frames from
+the first pose to the oracle's interaction pose (:meth:`semcorr.contracts.task.Task.recording`); scene ``j`` is
+its test pair ``j`` (seed ``S + 1000 + j``): with ``--family test`` (default) novel test-family objects, with
+``--family train`` the training family's pairs in new poses and views. With ``--seed 0`` the first and last frames of ``demo_000`` are those the benchmark trains on.
 
 Output (``--out DIR``), written into a temporary folder beside ``DIR`` and renamed into place whole::
 
@@ -35,25 +36,28 @@ from typing import Any
 from semcorr.errors import InputError
 from semcorr.paths import atomic_write_text
 
-TASKS = ("mug-pour", "mug-rack")
 FAMILIES = ("train", "test")
 SETTINGS = ("upright", "arbitrary")
-#: mugs per family in the pools, as in the benchmark (``semcorr.bench.methods.Profile.n_objects``)
-N_MUGS = 5
+#: objects per family in the pools, as in the benchmark (``semcorr.bench.methods.Profile.n_objects``)
+N_OBJECTS = 5
 #: the file that marks a folder written by this command (what ``--overwrite`` may replace)
 MANIFEST = "make_demos.json"
 
 
-def _pool(task: str, family: str) -> list[tuple[Any, Any]]:
-    """The benchmark's (manipulator, manipulandum) pairs of ``family``: every ordered pair of its mugs for
-    Mug-Pour, each mug with rack 0 (one peg) for Mug-Rack."""
-    from semcorr.sim import generate_mugs, generate_rack
+def _task(name: str):
+    """The registered task ``name`` with its default settings (InputError naming the registered ones)."""
+    from semcorr.registry import TASKS
 
-    mugs = generate_mugs(family, N_MUGS, seed=0)
-    if task == "mug-pour":
-        return [(a, b) for a in mugs for b in mugs]
-    rack = generate_rack(0, seed=0, n_pegs=1)
-    return [(m, rack) for m in mugs]
+    if name not in TASKS.names(include_aliases=True):
+        raise InputError(f"task {name!r}: not a registered task; expected one of {', '.join(TASKS.list())} "
+                         "(`semcorr plugins list --kind tasks`)")
+    return TASKS.create(name)
+
+
+def _pool(task, family: str, n: int) -> list[tuple[Any, Any]]:
+    """The benchmark's (manipulator, manipulandum) pairs of ``family``, at least ``n`` where the task's pool
+    allows (:meth:`semcorr.contracts.task.Task.pairs`)."""
+    return task.pairs(family, N_OBJECTS, n)
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -91,11 +95,8 @@ def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed
     """Write ``demos`` demonstrations and ``scenes`` novel scenes of ``task`` under ``out`` (see the module
     docstring); returns the manifest (also written to ``out/make_demos.json``). Raises :class:`InputError` for a
     bad setting or an ``out`` it must not replace."""
-    from semcorr.sim import DemoConfig, make_pour_demo, make_pour_scene, make_rack_demo, make_rack_scene
     from semcorr.sim.demos import write_records
 
-    if task not in TASKS:
-        raise InputError(f"task {task!r}: expected one of {', '.join(TASKS)}")
     if family not in FAMILIES:
         raise InputError(f"--family {family!r}: expected one of {', '.join(FAMILIES)}")
     if setting not in SETTINGS:
@@ -103,23 +104,21 @@ def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed
     if demos < 1 or scenes < 0:
         raise InputError(f"--demos must be >= 1 and --scenes >= 0, got --demos {demos} --scenes {scenes}")
     out = Path(out)
+    plugin = _task(task)
     _check_out(out, overwrite)
     t0 = time.perf_counter()
-    pour = task == "mug-pour"
-    config = DemoConfig(setting=setting, rack_placement="fixed")  # the benchmark's scenes, every frame rendered
-    make_demo, make_scene = (make_pour_demo, make_pour_scene) if pour else (make_rack_demo, make_rack_scene)
-    train_pool = _pool(task, "train")
-    test_pool = train_pool if family == "train" else _pool(task, "test")
+    train_pool = _pool(plugin, "train", max(demos, scenes if family == "train" else 0))
+    test_pool = train_pool if family == "train" else _pool(plugin, "test", scenes)
     out.parent.mkdir(parents=True, exist_ok=True)
     built = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     manifest: dict[str, Any] = {"format": "semcorr.make_demos/1", "task": task, "setting": setting, "seed": seed,
                                 "scene_family": family, "demos": [], "scenes": []}
     try:
-        for kind, count, pool, offset, make in (("demo", demos, train_pool, 0, make_demo),
-                                                ("scene", scenes, test_pool, 1000, make_scene)):
+        for kind, count, pool, offset, make in (("demo", demos, train_pool, 0, plugin.recording),
+                                                ("scene", scenes, test_pool, 1000, plugin.scene)):
             for i in range(count):
                 a, b = pool[i % len(pool)]
-                record = make(a, b, seed=seed + offset + i, config=config)
+                record = make(a, b, seed + offset + i, setting)
                 name = f"{kind}_{i:03d}"
                 write_records([replace(record, name=name)], built)
                 entry = {"folder": name, "manipulator": a.name, "manipulandum": b.name, "seed": seed + offset + i,
@@ -158,7 +157,10 @@ def _parser() -> argparse.ArgumentParser:
                     "seconds each.",
         epilog=f"Writes DIR/demo_000 …, DIR/scene_000 … and DIR/{MANIFEST}; then try the two commands it prints "
                "(semcorr fit on a demonstration, semcorr predict on the scenes).")
-    parser.add_argument("task", choices=TASKS, help="the benchmark task whose demonstrations and scenes to simulate")
+    parser.add_argument("task", metavar="TASK",
+                        help="the benchmark task whose demonstrations and scenes to simulate: a registered task "
+                             "(`semcorr plugins list --kind tasks`; built in: mug-pour, mug-rack, bottle-pour, "
+                             "place-in-bowl, stack, organiser)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty; see --overwrite)")
     parser.add_argument("--demos", type=int, default=1, metavar="N",
                         help="demonstrations: the benchmark's training pairs 0..N-1 (default 1)")
@@ -167,11 +169,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, metavar="S",
                         help="demonstration i has seed S+i, scene j seed S+1000+j (default 0: the benchmark's)")
     parser.add_argument("--family", choices=FAMILIES, default="test",
-                        help="the scenes' mugs: test (default; novel mugs, as the benchmark tests) or train (the "
-                             "demonstrations' family, in new poses and views)")
+                        help="the scenes' objects: test (default; novel objects, as the benchmark tests) or train "
+                             "(the demonstrations' family, in new poses and views)")
     parser.add_argument("--setting", choices=SETTINGS, default="upright",
                         help="initial pose of the manipulator: upright (random yaw; default) or arbitrary (any "
-                             "rotation), as `semcorr bench mug-rack --setting`")
+                             "rotation), as `semcorr bench TASK --setting`")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace DIR when it holds an earlier output of this command")
     return parser
@@ -186,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     n_d, n_s = len(manifest["demos"]), len(manifest["scenes"])
     print(f"wrote {n_d} demonstration{'s' * (n_d != 1)} and {n_s} novel scene{'s' * (n_s != 1)} of {ns.task} "
           f"({ns.setting}) to {out} in {manifest['seconds']:.0f} s (docs/data-format.md):")
-    verb = "pours into" if ns.task == "mug-pour" else "hangs on"
+    verb = _task(ns.task).verb
     width = max(len(str(out / e["folder"])) for kind in ("demos", "scenes") for e in manifest[kind])
     for e in manifest["demos"]:
         print(f"  {str(out / e['folder']):<{width}}  demonstration, {e['frames']} frames: {e['manipulator']} {verb} "

@@ -44,7 +44,8 @@ class Task(Contract, ABC):
     Optional hooks, with defaults that suit any task (the bench's runner, records and report are task-agnostic
     and call them): :meth:`add_arguments` / :meth:`options_from_arguments` (the task's own ``semcorr bench
     TASK`` flags, which become its init arguments), :meth:`describe` (its settings in the report),
-    :meth:`max_pairs` and :meth:`check_test_objects` (what a user objects file gives and must give), :meth:`prediction_details` and
+    :meth:`max_pairs` and :meth:`check_test_objects` (what a user objects file gives and must give),
+    :meth:`recording` (the demonstration as a video, for ``semcorr make-demos``), :meth:`prediction_details` and
     :meth:`training_details` (extra fields of the per-prediction and per-run records) and :meth:`diagnostics`
     / :meth:`diagnostics_table` (its failure-analysis columns in ``results.json`` and ``results.md``).
     """
@@ -100,6 +101,12 @@ class Task(Contract, ABC):
         own = argparse.ArgumentParser(add_help=False)
         cls.add_arguments(own)
         return {a.dest: getattr(ns, a.dest) for a in own._actions if getattr(ns, a.dest, None) is not None}
+
+    def recording(self, a: Any, b: Any, seed: int, setting: str) -> Any:
+        """The demonstration of A on B as ``semcorr make-demos`` writes it: :meth:`demonstration`'s, with every
+        frame of its trajectory rendered (the bench's may render only the frames it trains on; the first and last
+        frames must be the same). By default :meth:`demonstration` itself."""
+        return self.demonstration(a, b, seed, setting)
 
     def max_pairs(self, n_objects: int) -> int | None:
         """How many pairs :meth:`pairs` gives for a family of ``n_objects`` objects, at most (the bench tests no

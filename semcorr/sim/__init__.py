@@ -1,11 +1,12 @@
-"""PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; place-in-bowl,
-stack, organiser), on generated assets.
+"""PyBullet simulation for the benchmark tasks (Mug-Pour and Mug-Rack, paper section V-A; bottle-pour,
+place-in-bowl, stack, organiser), on generated assets.
 
 * :mod:`~semcorr.sim.assets` — procedural mugs (``"train"`` / ``"test"`` families), racks, user meshes; cached.
 * :mod:`~semcorr.sim.textures` — random image textures.
 * :mod:`~semcorr.sim.world` — one DIRECT pybullet client per evaluation, camera, RGB-D + mask rendering.
 * :mod:`~semcorr.sim.oracle` — scripted interaction poses (pour, hang).
 * :mod:`~semcorr.sim.pour`, :mod:`~semcorr.sim.rack` — evaluators.
+* :mod:`~semcorr.sim.bottle` — bottle-pour: procedural bottles pouring into the mugs, its oracle and check.
 * :mod:`~semcorr.sim.bowl` — place-in-bowl: procedural fruits and bowls, its oracle and its evaluator.
 * :mod:`~semcorr.sim.stack` — stack: procedural cups nested into those bowls, its oracle and its evaluator.
 * :mod:`~semcorr.sim.organiser` — organiser: a box into the one compartment of a tray that fits it.
@@ -34,6 +35,8 @@ _EXPORTS = {
     "evaluate_pour": "pour", "PourConfig": "pour", "evaluate_rack": "rack", "RackConfig": "rack",
     "make_pour_demo": "demos", "make_rack_demo": "demos", "make_pour_scene": "demos", "make_rack_scene": "demos",
     "DemoConfig": "demos", "asset_from_meta": "demos",
+    "make_bottle_demo": "demos", "make_bottle_scene": "demos", "generate_bottle": "bottle",
+    "bottle_pour_pose": "bottle", "evaluate_bottle_pour": "bottle",
     "make_bowl_demo": "demos", "make_bowl_scene": "demos", "generate_fruit": "bowl", "generate_bowl": "bowl",
     "place_pose": "bowl", "evaluate_place": "bowl", "PlaceConfig": "bowl",
     "make_stack_demo": "demos", "make_stack_scene": "demos", "generate_cup": "stack", "stack_pose": "stack",

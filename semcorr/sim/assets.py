@@ -113,7 +113,10 @@ class MugGeometry:
     ``inner_radius_top``: cavity radius at the floor / at the rim (linear in between).
     ``outer_radius_top``: largest radius at the rim (lip included). ``handle_center``: (3,) centre of the
     handle opening; ``handle_axis``: (3,) unit axis through the opening; ``handle_opening``: (width along
-    x, height along z) of the opening. ``center_of_mass``: (3,). ``mass``: kg.
+    x, height along z) of the opening. ``center_of_mass``: (3,). ``mass``: kg. ``cavity_profile``: for a vessel
+    whose cavity is not a straight cone (a bottle's body, shoulder and neck), its radius as ((z, r), ...) knots
+    from the floor to the rim, increasing in z, interpolated linearly (None: linear from
+    ``inner_radius_bottom`` to ``inner_radius_top``).
     """
 
     rim_height: float
@@ -126,14 +129,22 @@ class MugGeometry:
     handle_opening: tuple[float, float] | None
     center_of_mass: tuple[float, float, float]
     mass: float
+    cavity_profile: tuple[tuple[float, float], ...] | None = None
 
     def inner_radius(self, z: np.ndarray) -> np.ndarray:
-        """Cavity radius at heights ``z`` (mug frame), linear between floor and rim."""
+        """Cavity radius at heights ``z`` (mug frame): along ``cavity_profile`` when given, else linear between
+        floor and rim (constant beyond them)."""
+        if self.cavity_profile is not None:
+            zs, rs = np.asarray(self.cavity_profile, float).T
+            return np.interp(np.asarray(z, float), zs, rs)
         t = (np.asarray(z) - self.floor_height) / max(self.rim_height - self.floor_height, 1e-9)
         return self.inner_radius_bottom + (self.inner_radius_top - self.inner_radius_bottom) * np.clip(t, 0, 1)
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        if d["cavity_profile"] is None:  # the mugs' records stay as they were
+            del d["cavity_profile"]
+        return d
 
     @classmethod
     def from_json(cls, d: dict) -> "MugGeometry":
@@ -142,6 +153,8 @@ class MugGeometry:
             if d.get(k) is not None:
                 d[k] = tuple(float(x) for x in d[k])
         d["center_of_mass"] = tuple(float(x) for x in d["center_of_mass"])
+        if d.get("cavity_profile") is not None:
+            d["cavity_profile"] = tuple((float(z), float(r)) for z, r in d["cavity_profile"])
         return cls(**d)
 
 
@@ -671,7 +684,8 @@ def read_user_objects(spec_path: str | Path) -> list[dict]:
         raise InputError(f"user objects file {spec_path}: not valid JSON ({exc})") from None
     if not isinstance(spec, dict) or not isinstance(spec.get("objects"), list) or not spec["objects"]:
         raise InputError(f'user objects file {spec_path}: expected {{"objects": [ENTRY, ...]}} with at least one entry')
-    geometry_fields = [f.name for f in dataclasses.fields(MugGeometry)]
+    # the required fields (a user's mug has a straight cavity: no cavity_profile)
+    geometry_fields = [f.name for f in dataclasses.fields(MugGeometry) if f.default is dataclasses.MISSING]
     entries, names = [], {}
     for i, entry in enumerate(spec["objects"]):
         where = f"user objects file {spec_path}: objects[{i}]"

@@ -173,14 +173,15 @@ def _key(params) -> str:
 
 
 #: the texture stream of each kind of generated object (so a fruit and a bowl of one index differ)
-TEXTURE_STREAM = {"fruit": 7, "bowl": 8, "cup": 9, "box": 10, "tray": 11}
+TEXTURE_STREAM = {"fruit": 7, "bowl": 8, "cup": 9, "box": 10, "tray": 11, "bottle": 12}
 
 
 def generate_asset(kind: str, params, mesh, parts, family: str, index: int, seed: int, cache_dir,
-                   height: float) -> ObjectAsset:
+                   height: float, geometry=None) -> ObjectAsset:
     """Object ``index`` of ``family`` for ``seed``, written once under ``cache_dir/<kind>s/`` (keyed by its
     ``params``): ``mesh()`` (a trimesh) with cylindrical UVs over ``height``, ``parts()`` (convex point sets; None:
-    a static object, not decomposed) and a random texture of the kind's stream (:data:`TEXTURE_STREAM`)."""
+    a static object, not decomposed), a random texture of the kind's stream (:data:`TEXTURE_STREAM`) and, with
+    ``geometry(mesh)``, its :class:`~semcorr.sim.assets.MugGeometry`."""
     cache_dir = Path(cache_dir) if cache_dir is not None else default_asset_dir()
     name = f"{kind}_{family}_s{seed}_{index:02d}"
     folder = cache_dir / f"{kind}s" / f"{name}_{_key(params)}"
@@ -196,7 +197,8 @@ def generate_asset(kind: str, params, mesh, parts, family: str, index: int, seed
     parts_path = atomic_write_text(folder / "parts.obj", parts_obj_text(parts())) if parts is not None else None
     rng = np.random.default_rng([seed, FAMILY_ID[family], index, TEXTURE_STREAM[kind]])
     tex = save_texture(random_texture(rng), folder / "texture.png")
-    asset = ObjectAsset(name, kind, folder / "mesh.obj", parts_path, tex, None, dataclasses.asdict(params),
+    asset = ObjectAsset(name, kind, folder / "mesh.obj", parts_path, tex, None if geometry is None else geometry(m),
+                        dataclasses.asdict(params),
                         {"family": family, "index": index, "seed": seed, "generator_version": BOWL_GENERATOR_VERSION,
                          "volume": float(m.volume), "center_of_mass": [float(c) for c in m.center_mass]})
     atomic_write_text(info, json.dumps(asset.to_json(), indent=1))

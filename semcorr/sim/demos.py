@@ -1,4 +1,5 @@
-"""Simulated demonstrations and novel scenes for Mug-Pour and Mug-Rack.
+"""Simulated demonstrations and novel scenes for Mug-Pour and Mug-Rack (and the other tasks: bottle-pour,
+place-in-bowl, stack, organiser).
 
 A scene places the manipulator A and the manipulandum B at random table positions (B upright, random yaw;
 A per ``setting``: ``"upright"`` = upright with random yaw, ``"arbitrary"`` = uniformly random rotation,
@@ -154,6 +155,11 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     if task == "pour":
         T_b = _place(b, xy_b, R_b, clearance=0.0)
         T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
+    elif task == "bottle":
+        from semcorr.sim.bottle import bottle_pour_pose
+
+        T_b = _place(b, xy_b, R_b, clearance=0.0)
+        T_goal = bottle_pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
     elif task == "organiser":
         from semcorr.sim.organiser import insert_pose
 
@@ -170,7 +176,7 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
         T_goal = hang_pose(a, rack, T_b, peg=peg)
         extra["peg"] = peg
     target = 0.5 * (T_a[:3, 3] + T_b[:3, 3])
-    target[2] = {"pour": 0.08, "bowl": 0.05, "stack": 0.05, "organiser": 0.04}.get(task, 0.12)
+    target[2] = {"pour": 0.08, "bottle": 0.09, "bowl": 0.05, "stack": 0.05, "organiser": 0.04}.get(task, 0.12)
     camera = Camera.table_view(distance=rng.uniform(0.95, 1.1) if task == "rack" else rng.uniform(0.8, 1.0),
                                elevation_deg=rng.uniform(38, 55), azimuth_deg=-90 + rng.uniform(-30, 30),
                                target=tuple(target))
@@ -254,6 +260,19 @@ def make_rack_scene(mug: ObjectAsset, rack: ObjectAsset, seed: int = 0, config: 
     return _scene("rack", mug, rack, seed, config)
 
 
+def make_bottle_demo(bottle: ObjectAsset, mug: ObjectAsset, seed: int = 0,
+                     config: DemoConfig = DemoConfig()) -> Demonstration:
+    """A bottle-pour demonstration: the bottle moves from its initial pose to the oracle's pouring pose over
+    the mug (:func:`semcorr.sim.bottle.bottle_pour_pose`)."""
+    return _demo("bottle", bottle, mug, seed, config)
+
+
+def make_bottle_scene(bottle: ObjectAsset, mug: ObjectAsset, seed: int = 0,
+                      config: DemoConfig = DemoConfig()) -> Scene:
+    """A novel bottle-pour scene (initial frame only); ``meta["T_world_from_a_goal"]`` is the oracle pose."""
+    return _scene("bottle", bottle, mug, seed, config)
+
+
 def make_bowl_demo(fruit: ObjectAsset, bowl: ObjectAsset, seed: int = 0,
                    config: DemoConfig = DemoConfig()) -> Demonstration:
     """A place-in-bowl demonstration: the fruit moves from its initial pose to rest inside the bowl
@@ -306,6 +325,10 @@ def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset
         from semcorr.sim.organiser import generate_organiser
 
         return generate_organiser(m["family"], m["index"], m["seed"], cache_dir)[asset.kind == "tray"]
+    if asset.kind == "bottle" and {"family", "index", "seed"} <= m.keys():
+        from semcorr.sim.bottle import generate_bottle
+
+        return generate_bottle(m["family"], m["index"], m["seed"], cache_dir)
     if asset.kind in ("fruit", "bowl", "cup") and {"family", "index", "seed"} <= m.keys():
         from semcorr.sim import bowl, stack
 

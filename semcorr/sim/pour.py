@@ -79,7 +79,10 @@ def ball_grid(geom: MugGeometry, n: int | None, radius: float, margin: float = 0
     z0, z1 = geom.floor_height + radius + margin, geom.rim_height - radius - margin
     pts = []
     for k, z in enumerate(np.arange(z0, z1, s)):
-        r = float(geom.inner_radius(z)) - radius - margin
+        if geom.cavity_profile is None:
+            r = float(geom.inner_radius(z)) - radius - margin
+        else:  # a bore that narrows (a bottle's shoulder): the ball clears the wall over its whole height
+            r = float(np.min(geom.inner_radius(np.linspace(z - radius, z + radius, 5)))) - radius - margin
         off = 0.5 * s * (k % 2)
         g = np.arange(-r - s, r + s, s) + off
         xx, yy = np.meshgrid(g, g)

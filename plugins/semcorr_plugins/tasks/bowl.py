@@ -54,10 +54,10 @@ class _BowlTask(Task):
         raise ValueError(f"{self._label} tests its generated {self.object_noun} only (their shapes, not mug "
                          "geometry, drive its oracle and check); use --test-objects novel or training")
 
-    def _config(self, setting: str):
+    def _config(self, setting: str, render_trajectory: bool = False):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=setting, render_trajectory=False)
+        return DemoConfig(setting=setting, render_trajectory=render_trajectory)
 
     def demonstration(self, a, b, seed: int, setting: str):
         import semcorr.sim
@@ -68,6 +68,12 @@ class _BowlTask(Task):
         import semcorr.sim
 
         return getattr(semcorr.sim, f"make_{self._sim_task}_scene")(a, b, seed=seed, config=self._config(setting))
+
+    def recording(self, a, b, seed: int, setting: str):
+        import semcorr.sim
+
+        return getattr(semcorr.sim, f"make_{self._sim_task}_demo")(a, b, seed=seed,
+                                                                   config=self._config(setting, render_trajectory=True))
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
         import semcorr.sim

@@ -42,7 +42,7 @@ class _SimTask(Task):
     object_noun = "mugs"
     paper_note = PAPER_NOTE
 
-    def _sim(self, setting: str):
+    def _sim(self, setting: str, render_trajectory: bool = False):
         raise NotImplementedError
 
     def _fn(self, i: int):
@@ -55,6 +55,9 @@ class _SimTask(Task):
 
     def scene(self, a, b, seed: int, setting: str):
         return self._fn(1)(a, b, seed=seed, config=self._sim(setting))
+
+    def recording(self, a, b, seed: int, setting: str):
+        return self._fn(0)(a, b, seed=seed, config=self._sim(setting, render_trajectory=True))
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
         from semcorr.bench.oneshot import scene_goal_world
@@ -115,10 +118,10 @@ class MugPour(_SimTask):
         # the default is left out: the records of runs made before the setting existed stay valid
         return {} if self.pour_approach == DEFAULT_POUR_APPROACH else {"pour_approach": self.pour_approach}
 
-    def _sim(self, setting: str):
+    def _sim(self, setting: str, render_trajectory: bool = False):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=setting, render_trajectory=False, rack_placement="fixed",
+        return DemoConfig(setting=setting, render_trajectory=render_trajectory, rack_placement="fixed",
                           pour_approach=self.pour_approach)
 
     def pairs(self, family: str, n_objects: int, n_pairs: int) -> list[tuple[Any, Any]]:
@@ -249,10 +252,10 @@ class MugRack(_SimTask):
     def config(self) -> dict[str, Any]:
         return {"n_racks": self.n_racks, "rack_pegs": self.rack_pegs, "rack_placement": self.rack_placement}
 
-    def _sim(self, setting: str):
+    def _sim(self, setting: str, render_trajectory: bool = False):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=setting, render_trajectory=False, rack_placement=self.rack_placement,
+        return DemoConfig(setting=setting, render_trajectory=render_trajectory, rack_placement=self.rack_placement,
                           pour_approach=DEFAULT_POUR_APPROACH)
 
     def pairs(self, family: str, n_objects: int, n_pairs: int) -> list[tuple[Any, Any]]:

@@ -44,10 +44,10 @@ class Organiser(Task):
         raise ValueError("organiser tests its generated boxes and trays only (each tray is made for its box); use "
                          "--test-objects novel or training")
 
-    def _config(self, setting: str):
+    def _config(self, setting: str, render_trajectory: bool = False):
         from semcorr.sim import DemoConfig
 
-        return DemoConfig(setting=setting, render_trajectory=False)
+        return DemoConfig(setting=setting, render_trajectory=render_trajectory)
 
     def demonstration(self, a, b, seed: int, setting: str):
         from semcorr.sim import make_organiser_demo
@@ -58,6 +58,11 @@ class Organiser(Task):
         from semcorr.sim import make_organiser_scene
 
         return make_organiser_scene(a, b, seed=seed, config=self._config(setting))
+
+    def recording(self, a, b, seed: int, setting: str):
+        from semcorr.sim import make_organiser_demo
+
+        return make_organiser_demo(a, b, seed=seed, config=self._config(setting, render_trajectory=True))
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
         from semcorr.bench.oneshot import scene_goal_world
