@@ -210,6 +210,43 @@ def test_scale_augment_is_a_training_setting_absent_when_off(tmp_path):
     assert on.profile.scale_augment == 0.25 and plain.profile.scale_augment == 0.0
 
 
+def test_refine_contact_radius_is_a_test_time_setting(tmp_path, capsys, monkeypatch):
+    """``--refine-contact-radius M`` re-evaluates (it joins the run key, not the train key, so the checkpoints are
+    reused), reaches the refinement, and is absent from the keys when not given or when the refinement is off."""
+    from semcorr.bench.command import main, parse
+    from semcorr.refine import RefineSettings
+
+    base = ["--profile", "smoke", "--out", str(tmp_path)]
+    plain, _ = parse("mug-pour", base)
+    narrow, _ = parse("mug-pour", [*base, "--refine-contact-radius", "0.006"])
+    off, _ = parse("mug-pour", [*base, "--refine-contact-radius", "0.006", "--no-refine"])
+    assert narrow.train_key("semcorr") == plain.train_key("semcorr")
+    assert narrow.run_key("semcorr") == {**plain.run_key("semcorr"), "refine_contact_radius": 0.006}
+    assert "refine_contact_radius" not in off.run_key("semcorr")
+    assert narrow.refine_settings() == RefineSettings(contact_radius=0.006)
+    assert plain.refine_settings() == RefineSettings()
+    for bad in ("0", "-0.01", "0.5", "nan"):
+        assert main(["--refine-contact-radius", bad, *base]) == 2
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and "--refine-contact-radius must be in (0, 0.1] metres" in err
+
+    import semcorr.inference
+
+    seen, refine = [], semcorr.inference.refine_prediction
+
+    def spy(prediction, points_a, points_b, up=None, settings=None):
+        seen.append(settings)
+        return refine(prediction, points_a, points_b, up=up, settings=settings)
+
+    monkeypatch.setattr(semcorr.inference, "refine_prediction", spy)
+    assert main([*base, "--methods", "semcorr-whole", "--shots", "1", "--seeds", "1", "--yaws", "1",  # no matcher
+                 "--refine-contact-radius", "0.006"]) == 0
+    assert seen and all(s.contact_radius == 0.006 for s in seen)
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["refine_contact_radius"] == 0.006
+    assert "refine: on (contact radius 0.006 m)" in (tmp_path / "results.md").read_text()
+
+
 def test_normals_is_a_setting_of_our_model_only(tmp_path):
     """``--normals K`` gives our model's embedder normal inputs: it retrains the methods of our model (their
     model kwargs change), leaves TAX-Pose's key alone, and is named in the report; 0 is the run without it."""

@@ -86,6 +86,8 @@ def _config_file(argv: list[str] | None):
 def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
     """The parser of the bench's own flags, the same for every task (``semcorr bench TASK``; ``summary``: the
     task's, first in the description)."""
+    from semcorr.refine import RefineSettings
+
     parser = argparse.ArgumentParser(prog=f"semcorr bench {task}",
                                      description=f"{summary + '. ' if summary else ''}{__doc__.split(chr(10) * 2)[0]}")
     parser.add_argument("--setting", choices=("upright", "arbitrary"), default="upright",
@@ -104,6 +106,11 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
                              "settings): one model per method")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement of each predicted pose (default on)")
+    parser.add_argument("--refine-contact-radius", type=float, default=None, metavar="M",
+                        help="the refinement's contact radius in metres: the deepest a manipulator point may lie behind "
+                             "the manipulandum's observed surface to count as penetrating it (default "
+                             f"{RefineSettings().contact_radius}; a single view makes a thin wall look solid to that "
+                             "depth: docs/stack.md); a test-time setting: trained checkpoints are reused")
     parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the test regions at the predicted pose, for every method (0 = "
@@ -185,6 +192,8 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         raise InputError(f"--jobs must be >= 1, got {ns.jobs}")
     if not (np.isfinite(ns.depth_noise) and 0.0 <= ns.depth_noise <= 0.05):
         raise InputError(f"--depth-noise must be metres at 1 m in [0, 0.05] (e.g. 0.002), got {ns.depth_noise}")
+    if ns.refine_contact_radius is not None and not (ns.refine_contact_radius > 0 and ns.refine_contact_radius <= 0.1):
+        raise InputError(f"--refine-contact-radius must be in (0, 0.1] metres, got {ns.refine_contact_radius}")
     if ns.max_points is not None and ns.max_points < 1:
         raise InputError(f"--max-points must be >= 1, got {ns.max_points}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]
@@ -242,7 +251,8 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
                       methods=list(dict.fromkeys(methods)), profile_name=ns.profile, profile=profile,
                       quick=ns.quick, refine=ns.refine, yaws=ns.yaws, reestimate=ns.reestimate,
                       novel_roi=ns.novel_roi, d_thres=ns.d_thres, jobs=ns.jobs, test_objects=ns.test_objects,
-                      max_points=ns.max_points, depth_noise=ns.depth_noise, task_options=task_options)
+                      max_points=ns.max_points, depth_noise=ns.depth_noise, task_options=task_options,
+                      refine_contact_radius=ns.refine_contact_radius)
     return cfg, Path(ns.out)
 
 

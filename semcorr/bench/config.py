@@ -51,6 +51,9 @@ class BenchConfig:
     jobs: int = 1  # runs trained in parallel processes (each gets available cores // jobs threads)
     #: the model sees at most this many points per test region (``semcorr predict --max-points``); None = all
     max_points: int | None = None
+    #: the collision-free refinement's contact radius (``semcorr.refine.RefineSettings.contact_radius``, metres);
+    #: None = its default
+    refine_contact_radius: float | None = None
     #: depth-camera noise of every simulated view, demonstrations and test scenes (``semcorr.sim.depth_noise``):
     #: standard deviation in metres at 1 m, growing with the square of the range; 0 = the renderer's exact depth
     depth_noise: float = 0.0
@@ -118,6 +121,8 @@ class BenchConfig:
             **({"yaws": self.yaws_for(method)} if self.yaws_for(method) != 1 else {}),  # absent when off: earlier
             # records stay valid
             **({"max_points": self.max_points} if self.max_points is not None else {}),  # likewise
+            **({"refine_contact_radius": self.refine_contact_radius}
+               if self.refine and self.refine_contact_radius is not None else {}),  # likewise
             **({"test_objects": ({"file": self.test_objects, "sha256": self.user_objects_sha256}
                                  if self.user_objects else self.test_objects)}
                if self.test_objects != "novel" else {}),
@@ -165,6 +170,15 @@ class BenchConfig:
     def task_key(self) -> dict[str, Any]:
         """What the task's scenes depend on besides objects, seeds and setting (the task's ``config()``)."""
         return self.task_plugin().config()
+
+    def refine_settings(self):
+        """The collision-free refinement's :class:`~semcorr.refine.RefineSettings` (its defaults but for
+        :attr:`refine_contact_radius`)."""
+        from semcorr.refine import RefineSettings
+
+        if self.refine_contact_radius is None:
+            return RefineSettings()
+        return RefineSettings(contact_radius=float(self.refine_contact_radius))
 
     def test_indices(self) -> list[int]:
         """The test pairs of the run: the pool's first ``n_test_pairs`` (fewer when a user objects file gives

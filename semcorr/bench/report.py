@@ -155,6 +155,12 @@ def _test_objects_text(cfg: BenchConfig) -> str:
             " novel test family.")
 
 
+def _refine_text(cfg: BenchConfig) -> str:
+    if not cfg.refine:
+        return "off"
+    return "on" if cfg.refine_contact_radius is None else f"on (contact radius {cfg.refine_contact_radius:g} m)"
+
+
 def _max_points_text(cfg: BenchConfig) -> str:
     return f"; at most {cfg.max_points} model points per test region" if cfg.max_points is not None else ""
 
@@ -217,7 +223,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     cols = [str(k) for k in cfg.shots]
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
-             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {'on' if cfg.refine else 'off'}, "
+             f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {_refine_text(cfg)}, "
              f"test-time yaws: {cfg.yaws}{_equivariant_text(cfg)}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{task.describe()}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",

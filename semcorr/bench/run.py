@@ -91,7 +91,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         detail = {"scene": scene.name, "reestimation": rounds,
                   **pose_error(pred.T_goal_from_observed, observed_to_oracle_goal(scene), full_a.points)}
         if cfg.refine:
-            ref = refine_prediction(pred, full_a.points, full_b.points)
+            ref = refine_prediction(pred, full_a.points, full_b.points, settings=cfg.refine_settings())
             detail["refine_mm"] = round(1000 * ref.distance, 1)
             detail["refine_resolved"] = bool(ref.resolved)
         result = ws.evaluate(j, pred.T_goal_from_observed)
