@@ -78,6 +78,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--tracker", default=DEFAULT_TRACKER, help="tracker for the demonstration")
     parser.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                         help="collision-free refinement (default on)")
+    parser.add_argument("--refine-contact-radius", type=float, default=None, metavar="M",
+                        help="the refinement's contact radius in metres: the deepest a manipulator point may lie behind "
+                             "the manipulandum's observed surface to count as penetrating it (default 0.02; a single "
+                             "view makes a thin wall look solid to that depth: docs/stack.md)")
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the regions at the predicted pose and predicting again "
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
@@ -117,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--threads {ns.threads}: must be >= 1")
     if ns.max_points is not None and ns.max_points < 1:
         raise InputError(f"--max-points {ns.max_points}: must be >= 1 (or leave it out for all points)")
+    if ns.refine_contact_radius is not None and not 0 < ns.refine_contact_radius <= 0.1:
+        raise InputError(f"--refine-contact-radius {ns.refine_contact_radius}: must be in (0, 0.1] metres (or leave "
+                         "it out for the default, 0.02)")
     with recording(times):
         return _run(ns, times, started - (startup or 0.0))
 
@@ -320,6 +327,7 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
     from semcorr.inference import (draw_prediction, prediction_record, reestimate_regions, refine_prediction, scene_up,
                                    transfer_regions, whole_object_regions)
     from semcorr.perception.pipeline import cloud_from_scene
+    from semcorr.refine import RefineSettings
     from semcorr.registry import create_backbone
     from semcorr.timing import stage
 
@@ -351,7 +359,10 @@ def _predict_one(ns, ckpt, module, objects, novel_roi, rounds, demo, roi, backbo
     refinement: dict[str, Any] | None = None
     if ns.refine:
         with stage("refinement"):
-            refinement = refine_prediction(prediction, full_a.points, full_b.points).to_json()
+            settings = RefineSettings() if ns.refine_contact_radius is None else \
+                RefineSettings(contact_radius=ns.refine_contact_radius)
+            refinement = {**refine_prediction(prediction, full_a.points, full_b.points, settings=settings).to_json(),
+                          "contact_radius_m": settings.contact_radius}
     T = prediction.T_goal_from_observed
     with stage("picture"):
         picture = draw_prediction(scene, prediction, full_a.points, text=scene.name)

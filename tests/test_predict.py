@@ -427,6 +427,28 @@ def test_predict_max_points_bounds_what_the_model_sees(trained):
 
 
 @pytest.mark.slow
+def test_predict_refine_contact_radius_reaches_the_refinement(trained, capsys, monkeypatch):
+    import semcorr.inference
+
+    seen, refine = [], semcorr.inference.refine_prediction
+
+    def spy(prediction, points_a, points_b, up=None, settings=None):
+        seen.append(settings)
+        return refine(prediction, points_a, points_b, up=up, settings=settings)
+
+    monkeypatch.setattr(semcorr.inference, "refine_prediction", spy)
+    args = ["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+            str(trained / "scene"), "--part-matcher", "nearest_neighbor", "--reestimate", "0"]
+    assert main([*args, "--out", str(trained / "r6"), "--refine-contact-radius", "0.006"]) == 0
+    assert [s.contact_radius for s in seen] == [0.006]
+    record = json.loads((trained / "r6" / "scene" / "prediction.json").read_text())
+    assert record["refinement"]["contact_radius_m"] == 0.006
+    assert main([*args, "--out", str(trained / "rbad"), "--refine-contact-radius", "0"]) == 2
+    assert "--refine-contact-radius 0.0: must be in (0, 0.1] metres" in capsys.readouterr().err
+    assert not (trained / "rbad").exists()
+
+
+@pytest.mark.slow
 def test_predict_device_flag_is_checked_before_the_model_loads(trained, capsys):
     args = ["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
             str(trained / "scene"), "--out", str(trained / "dev"), "--part-matcher", "nearest_neighbor"]
