@@ -95,8 +95,6 @@ def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed
     """Write ``demos`` demonstrations and ``scenes`` novel scenes of ``task`` under ``out`` (see the module
     docstring); returns the manifest (also written to ``out/make_demos.json``). Raises :class:`InputError` for a
     bad setting or an ``out`` it must not replace."""
-    from semcorr.sim.demos import write_records
-
     if family not in FAMILIES:
         raise InputError(f"--family {family!r}: expected one of {', '.join(FAMILIES)}")
     if setting not in SETTINGS:
@@ -106,6 +104,7 @@ def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed
     out = Path(out)
     plugin = _task(task)
     _check_out(out, overwrite)
+    from semcorr.sim.demos import write_records  # after the checks: a bad flag does not wait for the simulator
     t0 = time.perf_counter()
     train_pool = _pool(plugin, "train", max(demos, scenes if family == "train" else 0))
     test_pool = train_pool if family == "train" else _pool(plugin, "test", scenes)
