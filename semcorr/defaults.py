@@ -24,6 +24,18 @@ DEFAULT_REESTIMATE_FEATURES = 0
 #: simulated 1-shot Mug-Pour, 8 raised the whole-object model on 5 of 5 seeds (78 → 83 %) and the feature model
 #: on 4 of 5, and left TAX-Pose and the geometry-only region model level on average (docs/test-time-yaws.md)
 DEFAULT_TEST_YAWS = 8
+#: the collision-free refinement's contact radius (semcorr.refine.RefineSettings), metres: how deep behind the
+#: manipulandum's observed surface a manipulator point still counts as inside it. A single view makes a thin wall
+#: look solid that deep, so nested objects are lifted out (docs/stack.md); the flags accept (0, MAX] metres
+DEFAULT_REFINE_CONTACT_RADIUS = 0.02
+MAX_REFINE_CONTACT_RADIUS = 0.1
+
+
+def refine_contact_radius_ok(value: float) -> bool:
+    """Whether ``value`` (metres) is a contact radius the ``--refine-contact-radius`` flags accept (NaN is not)."""
+    return 0.0 < value <= MAX_REFINE_CONTACT_RADIUS
+
+
 #: the ``--yaws`` help of every command that predicts
 YAWS_HELP = ("test-time augmentation: also predict with both clouds turned about the up axis in K steps of 360°/K and "
              f"merge the K estimates (1 = off; default {DEFAULT_TEST_YAWS})")

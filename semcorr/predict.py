@@ -39,8 +39,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER, YAWS_HELP, check_prediction_flags,
-                              first_regions, reestimate_rounds)
+                              DEFAULT_REFINE_CONTACT_RADIUS, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER,
+                              MAX_REFINE_CONTACT_RADIUS, YAWS_HELP, check_prediction_flags, first_regions,
+                              reestimate_rounds, refine_contact_radius_ok)
 from semcorr.errors import CheckpointError, InputError, SemcorrError
 from semcorr.paths import atomic_write_bytes, atomic_write_text, check_output_dir
 
@@ -80,8 +81,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="collision-free refinement (default on)")
     parser.add_argument("--refine-contact-radius", type=float, default=None, metavar="M",
                         help="the refinement's contact radius in metres: the deepest a manipulator point may lie behind "
-                             "the manipulandum's observed surface to count as penetrating it (default 0.02; a single "
-                             "view makes a thin wall look solid to that depth: docs/stack.md)")
+                             "the manipulandum's observed surface to count as penetrating it (default "
+                             f"{DEFAULT_REFINE_CONTACT_RADIUS}; a single view makes a thin wall look solid to that "
+                             "depth: docs/stack.md)")
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the regions at the predicted pose and predicting again "
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
@@ -121,9 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--threads {ns.threads}: must be >= 1")
     if ns.max_points is not None and ns.max_points < 1:
         raise InputError(f"--max-points {ns.max_points}: must be >= 1 (or leave it out for all points)")
-    if ns.refine_contact_radius is not None and not 0 < ns.refine_contact_radius <= 0.1:
-        raise InputError(f"--refine-contact-radius {ns.refine_contact_radius}: must be in (0, 0.1] metres (or leave "
-                         "it out for the default, 0.02)")
+    if ns.refine_contact_radius is not None and not refine_contact_radius_ok(ns.refine_contact_radius):
+        raise InputError(f"--refine-contact-radius {ns.refine_contact_radius}: must be in (0, "
+                         f"{MAX_REFINE_CONTACT_RADIUS}] metres (or leave it out for the default, "
+                         f"{DEFAULT_REFINE_CONTACT_RADIUS})")
     with recording(times):
         return _run(ns, times, started - (startup or 0.0))
 

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from semcorr.defaults import DEFAULT_REFINE_CONTACT_RADIUS
+
 
 @dataclass(frozen=True)
 class RefineSettings:
@@ -50,7 +52,7 @@ class RefineSettings:
     points within the radius, at most that many); ``camera_location``: point (camera frame) estimated normals are oriented towards.
     """
 
-    contact_radius: float = 0.02
+    contact_radius: float = DEFAULT_REFINE_CONTACT_RADIUS
     tolerance: float = 0.001
     margin: float = 0.002
     max_correction: float = 0.05

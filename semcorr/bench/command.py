@@ -43,7 +43,9 @@ from semcorr.bench.config import BenchConfig
 from semcorr.bench.methods import FEATURE_IMAGES, METHODS, PROFILES
 from semcorr.bench.runner import run_bench
 from semcorr.defaults import (DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
-                              DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT, YAW_FRAMES, YAWS_HELP, check_prediction_flags)
+                              DEFAULT_REFINE_CONTACT_RADIUS, DEFAULT_TEST_YAWS, DEFAULT_VIEW_AUGMENT,
+                              MAX_REFINE_CONTACT_RADIUS, YAW_FRAMES, YAWS_HELP, check_prediction_flags,
+                              refine_contact_radius_ok)
 from semcorr.errors import InputError, run_command
 
 
@@ -86,8 +88,6 @@ def _config_file(argv: list[str] | None):
 def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
     """The parser of the bench's own flags, the same for every task (``semcorr bench TASK``; ``summary``: the
     task's, first in the description)."""
-    from semcorr.refine import RefineSettings
-
     parser = argparse.ArgumentParser(prog=f"semcorr bench {task}",
                                      description=f"{summary + '. ' if summary else ''}{__doc__.split(chr(10) * 2)[0]}")
     parser.add_argument("--setting", choices=("upright", "arbitrary"), default="upright",
@@ -109,7 +109,7 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
     parser.add_argument("--refine-contact-radius", type=float, default=None, metavar="M",
                         help="the refinement's contact radius in metres: the deepest a manipulator point may lie behind "
                              "the manipulandum's observed surface to count as penetrating it (default "
-                             f"{RefineSettings().contact_radius}; a single view makes a thin wall look solid to that "
+                             f"{DEFAULT_REFINE_CONTACT_RADIUS}; a single view makes a thin wall look solid to that "
                              "depth: docs/stack.md); a test-time setting: trained checkpoints are reused")
     parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
@@ -192,8 +192,9 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         raise InputError(f"--jobs must be >= 1, got {ns.jobs}")
     if not (np.isfinite(ns.depth_noise) and 0.0 <= ns.depth_noise <= 0.05):
         raise InputError(f"--depth-noise must be metres at 1 m in [0, 0.05] (e.g. 0.002), got {ns.depth_noise}")
-    if ns.refine_contact_radius is not None and not (ns.refine_contact_radius > 0 and ns.refine_contact_radius <= 0.1):
-        raise InputError(f"--refine-contact-radius must be in (0, 0.1] metres, got {ns.refine_contact_radius}")
+    if ns.refine_contact_radius is not None and not refine_contact_radius_ok(ns.refine_contact_radius):
+        raise InputError(f"--refine-contact-radius must be in (0, {MAX_REFINE_CONTACT_RADIUS}] metres, got "
+                         f"{ns.refine_contact_radius}")
     if ns.max_points is not None and ns.max_points < 1:
         raise InputError(f"--max-points must be >= 1, got {ns.max_points}")
     methods = [m.strip() for m in ns.methods.split(",") if m.strip()]

@@ -7,7 +7,8 @@ objects per family; Mug-Rack: one rack with one peg at a fixed place): demonstra
 pair ``i`` (training-family objects, seed ``S + i``), recorded as a video of ``DemoConfig.n_frames`` frames from
 the first pose to the oracle's interaction pose (:meth:`semcorr.contracts.task.Task.recording`); scene ``j`` is
 its test pair ``j`` (seed ``S + 1000 + j``): with ``--family test`` (default) novel test-family objects, with
-``--family train`` the training family's pairs in new poses and views. With ``--seed 0`` the first and last frames of ``demo_000`` are those the benchmark trains on.
+``--family train`` the training family's pairs in new poses and views. With ``--seed 0`` the first and last frames
+of ``demo_000`` are those the benchmark trains on.
 
 Output (``--out DIR``), written into a temporary folder beside ``DIR`` and renamed into place whole::
 
@@ -44,20 +45,14 @@ N_OBJECTS = 5
 MANIFEST = "make_demos.json"
 
 
-def _task(name: str):
-    """The registered task ``name`` with its default settings (InputError naming the registered ones)."""
+def _check_task(name: str):
+    """The class of the registered task ``name``; InputError naming the registered ones when there is none."""
     from semcorr.registry import TASKS
 
     if name not in TASKS.names(include_aliases=True):
         raise InputError(f"task {name!r}: not a registered task; expected one of {', '.join(TASKS.list())} "
                          "(`semcorr plugins list --kind tasks`)")
-    return TASKS.create(name)
-
-
-def _pool(task, family: str, n: int) -> list[tuple[Any, Any]]:
-    """The benchmark's (manipulator, manipulandum) pairs of ``family``, at least ``n`` where the task's pool
-    allows (:meth:`semcorr.contracts.task.Task.pairs`)."""
-    return task.pairs(family, N_OBJECTS, n)
+    return TASKS.load(name)
 
 
 def _check_out(out: Path, overwrite: bool) -> None:
@@ -102,12 +97,15 @@ def make_demos(task: str, out: str | Path, demos: int = 1, scenes: int = 3, seed
     if demos < 1 or scenes < 0:
         raise InputError(f"--demos must be >= 1 and --scenes >= 0, got --demos {demos} --scenes {scenes}")
     out = Path(out)
-    plugin = _task(task)
+    _check_task(task)
+    from semcorr.registry import create_task
+
+    plugin = create_task(task)  # its default settings, as `semcorr bench TASK` without the task's own flags
     _check_out(out, overwrite)
     from semcorr.sim.demos import write_records  # after the checks: a bad flag does not wait for the simulator
     t0 = time.perf_counter()
-    train_pool = _pool(plugin, "train", max(demos, scenes if family == "train" else 0))
-    test_pool = train_pool if family == "train" else _pool(plugin, "test", scenes)
+    train_pool = plugin.pairs("train", N_OBJECTS, max(demos, scenes if family == "train" else 0))
+    test_pool = train_pool if family == "train" else plugin.pairs("test", N_OBJECTS, scenes)
     out.parent.mkdir(parents=True, exist_ok=True)
     built = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     manifest: dict[str, Any] = {"format": "semcorr.make_demos/1", "task": task, "setting": setting, "seed": seed,
@@ -187,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     n_d, n_s = len(manifest["demos"]), len(manifest["scenes"])
     print(f"wrote {n_d} demonstration{'s' * (n_d != 1)} and {n_s} novel scene{'s' * (n_s != 1)} of {ns.task} "
           f"({ns.setting}) to {out} in {manifest['seconds']:.0f} s (docs/data-format.md):")
-    verb = _task(ns.task).verb
+    verb = _check_task(ns.task).verb
     width = max(len(str(out / e["folder"])) for kind in ("demos", "scenes") for e in manifest[kind])
     for e in manifest["demos"]:
         print(f"  {str(out / e['folder']):<{width}}  demonstration, {e['frames']} frames: {e['manipulator']} {verb} "

@@ -74,6 +74,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     backbone = ws.backbone() if m.features else None
     per_pair, errors, details = [], {}, []
     test = cfg.test_indices()
+    refine_settings = cfg.refine_settings() if cfg.refine else None
     bar = progress.add_task(f"  {method} {shots}-shot seed {seed}: test pairs", total=len(test))
     for n, j in enumerate(test):
         scene = ws.scene(j)
@@ -91,7 +92,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         detail = {"scene": scene.name, "reestimation": rounds,
                   **pose_error(pred.T_goal_from_observed, observed_to_oracle_goal(scene), full_a.points)}
         if cfg.refine:
-            ref = refine_prediction(pred, full_a.points, full_b.points, settings=cfg.refine_settings())
+            ref = refine_prediction(pred, full_a.points, full_b.points, settings=refine_settings)
             detail["refine_mm"] = round(1000 * ref.distance, 1)
             detail["refine_resolved"] = bool(ref.resolved)
         result = ws.evaluate(j, pred.T_goal_from_observed)

@@ -152,14 +152,12 @@ def _sample_layout(task: str, a: ObjectAsset, b: ObjectAsset, rng: np.random.Gen
     T_b = _pose(R_b, [xy_b[0], xy_b[1], 0.0])
     T_a = _place(a, xy_a, _initial_rotation(rng, cfg.setting))
     extra = {}
-    if task == "pour":
-        T_b = _place(b, xy_b, R_b, clearance=0.0)
-        T_goal = pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
-    elif task == "bottle":
+    if task in ("pour", "bottle"):
         from semcorr.sim.bottle import bottle_pour_pose
 
         T_b = _place(b, xy_b, R_b, clearance=0.0)
-        T_goal = bottle_pour_pose(a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
+        T_goal = (pour_pose if task == "pour" else bottle_pour_pose)(
+            a, b, T_b, approach_yaw=_approach_yaw(b, T_b, xy_a, cfg.pour_approach))
     elif task == "organiser":
         from semcorr.sim.organiser import insert_pose
 
@@ -325,14 +323,11 @@ def asset_from_meta(d: dict, cache_dir: str | Path | None = None) -> ObjectAsset
         from semcorr.sim.organiser import generate_organiser
 
         return generate_organiser(m["family"], m["index"], m["seed"], cache_dir)[asset.kind == "tray"]
-    if asset.kind == "bottle" and {"family", "index", "seed"} <= m.keys():
-        from semcorr.sim.bottle import generate_bottle
+    if asset.kind in ("fruit", "bowl", "cup", "bottle") and {"family", "index", "seed"} <= m.keys():
+        from semcorr.sim import bottle, bowl, stack
 
-        return generate_bottle(m["family"], m["index"], m["seed"], cache_dir)
-    if asset.kind in ("fruit", "bowl", "cup") and {"family", "index", "seed"} <= m.keys():
-        from semcorr.sim import bowl, stack
-
-        make = {"fruit": bowl.generate_fruit, "bowl": bowl.generate_bowl, "cup": stack.generate_cup}[asset.kind]
+        make = {"fruit": bowl.generate_fruit, "bowl": bowl.generate_bowl, "cup": stack.generate_cup,
+                "bottle": bottle.generate_bottle}[asset.kind]
         return make(m["family"], m["index"], m["seed"], cache_dir)
     raise ValueError(f"asset {asset.name!r}: {asset.mesh_path} is missing and cannot be regenerated "
                      "(user objects must keep their files)")

@@ -19,7 +19,6 @@ from semcorr.contracts.task import Task, TaskResult
 FAMILIES = ("train", "test")
 
 
-
 class _BowlTask(Task):
     """What the bowl tasks share: every (manipulator, bowl) pair of a family's generated objects, the scenes of
     :mod:`semcorr.sim.demos` for ``_sim_task``, the evaluator named ``_evaluator`` in :mod:`semcorr.sim`, and the
@@ -59,21 +58,22 @@ class _BowlTask(Task):
 
         return DemoConfig(setting=setting, render_trajectory=render_trajectory)
 
-    def demonstration(self, a, b, seed: int, setting: str):
+    def _demo(self, a, b, seed: int, setting: str, render_trajectory: bool):
         import semcorr.sim
 
-        return getattr(semcorr.sim, f"make_{self._sim_task}_demo")(a, b, seed=seed, config=self._config(setting))
+        return getattr(semcorr.sim, f"make_{self._sim_task}_demo")(
+            a, b, seed=seed, config=self._config(setting, render_trajectory))
+
+    def demonstration(self, a, b, seed: int, setting: str):
+        return self._demo(a, b, seed, setting, render_trajectory=False)
+
+    def recording(self, a, b, seed: int, setting: str):
+        return self._demo(a, b, seed, setting, render_trajectory=True)
 
     def scene(self, a, b, seed: int, setting: str):
         import semcorr.sim
 
         return getattr(semcorr.sim, f"make_{self._sim_task}_scene")(a, b, seed=seed, config=self._config(setting))
-
-    def recording(self, a, b, seed: int, setting: str):
-        import semcorr.sim
-
-        return getattr(semcorr.sim, f"make_{self._sim_task}_demo")(a, b, seed=seed,
-                                                                   config=self._config(setting, render_trajectory=True))
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
         import semcorr.sim

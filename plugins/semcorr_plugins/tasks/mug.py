@@ -30,8 +30,6 @@ def _mugs(family: str, n: int) -> list[Any]:
     return generate_mugs(family, n, seed=0) if family in FAMILIES else user_objects_from_file(family)
 
 
-
-
 class _SimTask(Task):
     """What both mug tasks share: the :mod:`semcorr.sim` functions named by ``_sim_names`` (demonstration,
     scene, evaluator), called with the task's :class:`semcorr.sim.DemoConfig` (``_sim``); the user objects

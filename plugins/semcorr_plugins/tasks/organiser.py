@@ -16,7 +16,6 @@ from semcorr.contracts.task import Task, TaskResult
 FAMILIES = ("train", "test")
 
 
-
 class Organiser(Task):
     """Insert into organiser: one (box, tray) pair per organiser of a family (generated together, the tray
     sized for its box; 25 per family); success is the box at rest in the tray's target compartment
@@ -49,10 +48,13 @@ class Organiser(Task):
 
         return DemoConfig(setting=setting, render_trajectory=render_trajectory)
 
-    def demonstration(self, a, b, seed: int, setting: str):
+    def _demo(self, a, b, seed: int, setting: str, render_trajectory: bool):
         from semcorr.sim import make_organiser_demo
 
-        return make_organiser_demo(a, b, seed=seed, config=self._config(setting))
+        return make_organiser_demo(a, b, seed=seed, config=self._config(setting, render_trajectory))
+
+    def demonstration(self, a, b, seed: int, setting: str):
+        return self._demo(a, b, seed, setting, render_trajectory=False)
 
     def scene(self, a, b, seed: int, setting: str):
         from semcorr.sim import make_organiser_scene
@@ -60,9 +62,7 @@ class Organiser(Task):
         return make_organiser_scene(a, b, seed=seed, config=self._config(setting))
 
     def recording(self, a, b, seed: int, setting: str):
-        from semcorr.sim import make_organiser_demo
-
-        return make_organiser_demo(a, b, seed=seed, config=self._config(setting, render_trajectory=True))
+        return self._demo(a, b, seed, setting, render_trajectory=True)
 
     def evaluate(self, scene, T_goal_from_observed) -> TaskResult:
         from semcorr.bench.oneshot import scene_goal_world
