@@ -47,9 +47,13 @@ DEFAULT_VIEW_AUGMENT = 0.5
 #: paper's); "layout" turns the manipulator's centroid onto +x from the manipulandum's (docs/layout-yaw-frame.md)
 YAW_FRAMES = ("none", "layout")
 DEFAULT_YAW_FRAME = YAW_FRAMES[0]
-#: which clouds a cross-pose model is trained and run on: the regions of interaction (the paper's method) or
-#: the whole objects (as TAX-Pose does)
-OBJECTS = ("region", "whole")
+#: which clouds a cross-pose model is trained and run on: the regions of interaction (the paper's method), the
+#: whole objects (as TAX-Pose does), or the whole objects with the region of interaction as a per-point cue (one
+#: more feature channel: 1 on the region's points, 0 elsewhere; semcorr.perception.cue, docs/region-cue.md)
+OBJECTS = ("region", "whole", "cue")
+#: re-estimation rounds of a region-cue model: none (every round is another pass over the whole objects, five
+#: times the cost of a prediction; rounds on the cue are unmeasured)
+DEFAULT_REESTIMATE_CUE = 0
 
 
 def check_objects(objects: str, what: str) -> str:
@@ -68,8 +72,8 @@ def check_yaw_frame(yaw_frame: str, what: str) -> str:
 
 def first_regions(objects: str, requested: str | None = None) -> str:
     """The first regions a model trained on ``objects`` gets on a novel scene: ``requested`` (``"matcher"``,
-    ``"oracle"`` or ``"whole"``) when given, else the part matcher's for a region model and the whole objects
-    for a whole-object model. A whole-object model given anything but the whole objects is a ``ValueError``."""
+    ``"oracle"`` or ``"whole"``) when given, else the part matcher's for a region or region-cue model and the
+    whole objects for a whole-object model. A whole-object model given anything but the whole objects is a ``ValueError``."""
     if objects == "whole" and requested not in (None, "whole"):
         raise ValueError(f"--novel-roi {requested} gives regions of interaction, but a model trained on the whole "
                          "objects (objects: whole) must be given the whole objects; drop --novel-roi")
@@ -78,11 +82,14 @@ def first_regions(objects: str, requested: str | None = None) -> str:
 
 def reestimate_rounds(model_features: bool, requested: int | None = None, objects: str = "region") -> int:
     """Re-estimation rounds: ``requested`` when given, else the default for a model that does (True) or does
-    not see point features; none for a model trained on the whole objects (it has no regions to narrow)."""
+    not see point features; none for a model trained on the whole objects (it has no regions to narrow), and
+    :data:`DEFAULT_REESTIMATE_CUE` for a region-cue model."""
     if requested is not None:
         return requested
     if objects == "whole":
         return 0
+    if objects == "cue":
+        return DEFAULT_REESTIMATE_CUE
     return DEFAULT_REESTIMATE_FEATURES if model_features else DEFAULT_REESTIMATE_GEOMETRY
 
 

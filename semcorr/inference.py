@@ -18,6 +18,7 @@ from semcorr.defaults import DEFAULT_TEST_YAWS
 from semcorr.errors import InputError
 from semcorr.geometry import transform_points
 from semcorr.perception.backproject import project
+from semcorr.perception.cue import CUE_CHANNELS, with_region_cue
 from semcorr.perception.features import FeatureSettings
 from semcorr.perception.pipeline import CloudOptions, cloud_from_scene
 from semcorr.timing import stage
@@ -124,27 +125,44 @@ def predict_scene(
     project's default, :data:`semcorr.defaults.DEFAULT_TEST_YAWS`, when not given). ``max_points``: the
     model sees at most that many points per region (:func:`spread_subset`: evenly spaced in pixel order,
     deterministic), e.g. the training's ``num_points``; None (default) = all of them. The prediction's
-    ``roi_a``/``roi_b`` stay the whole regions.
+    ``roi_a``/``roi_b`` stay the whole regions. A model trained with the region cue (``objects="cue"``) is
+    given the whole objects (the scene's masks) with ``regions`` as its cue channel
+    (:func:`semcorr.perception.cue.with_region_cue`); ``max_points`` then counts the whole objects' points.
     """
+    hparams = getattr(module, "hparams", {})
+    cue = hparams.get("objects") == "cue"
     expected = int(getattr(module, "feature_dim", 0))
-    got = 0 if backbone is None else int(backbone.feature_dim)
+    got = (0 if backbone is None else int(backbone.feature_dim)) + (CUE_CHANNELS if cue else 0)
     if expected != got:
-        trained = module.hparams.get("backbone", "?") if hasattr(module, "hparams") else "?"
+        trained = hparams.get("backbone", "?")
         raise InputError(
-            f"the checkpoint expects {expected}-dimensional features (trained with backbone {trained!r}) but "
-            f"the scene's backbone gives {got}; use the backbone the model was trained with"
+            f"the checkpoint expects {expected}-dimensional features (trained with backbone {trained!r}"
+            f"{', plus the region cue' if cue else ''}) but the scene's backbone gives {got}; use the backbone "
+            "the model was trained with"
         )
     crop_a = [scene.mask_a] if scene.mask_a is not None else None
     crop_b = [scene.mask_b] if scene.mask_b is not None else None
     with stage("features"):
-        roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir, cloud_options,
-                                 crop_a)
-        roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir, cloud_options,
-                                 crop_b)
+        if cue:  # the whole objects, told which points the regions hold
+            if scene.mask_a is None or scene.mask_b is None:
+                raise InputError(f"scene {scene.name!r}: object masks are needed for a model trained on the whole "
+                                 "objects with a region cue (objects: cue)")
+            whole_a = cloud_from_scene(scene, scene.mask_a, backbone, feature_settings, feature_cache_dir,
+                                       cloud_options, crop_a)
+            whole_b = cloud_from_scene(scene, scene.mask_b, backbone, feature_settings, feature_cache_dir,
+                                       cloud_options, crop_b)
+            in_a, in_b = with_region_cue(whole_a, regions.mask_a), with_region_cue(whole_b, regions.mask_b)
+            roi_a, roi_b = whole_a.subset(in_a.features[:, -1] > 0), whole_b.subset(in_b.features[:, -1] > 0)
+        else:
+            roi_a = cloud_from_scene(scene, regions.mask_a, backbone, feature_settings, feature_cache_dir,
+                                     cloud_options, crop_a)
+            roi_b = cloud_from_scene(scene, regions.mask_b, backbone, feature_settings, feature_cache_dir,
+                                     cloud_options, crop_b)
+            in_a, in_b = roi_a, roi_b
         if up is None:
             up = scene_up(scene)
-    in_a, in_b = (roi_a, roi_b) if max_points is None else (spread_subset(roi_a, max_points),
-                                                             spread_subset(roi_b, max_points))
+    if max_points is not None:
+        in_a, in_b = spread_subset(in_a, max_points), spread_subset(in_b, max_points)
     T = module.predict_transform(in_a.points, in_a.features, in_b.points, in_b.features, up=up, yaws=yaws)
     return Prediction(np.asarray(T, np.float64), roi_a, roi_b, regions,
                       {"roi_points_a": len(roi_a), "roi_points_b": len(roi_b),

@@ -38,7 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_FEATURES, DEFAULT_REESTIMATE_GEOMETRY,
+from semcorr.defaults import (DEFAULT_BACKBONE, DEFAULT_D_THRES, DEFAULT_REESTIMATE_CUE, DEFAULT_REESTIMATE_FEATURES,
+                              DEFAULT_REESTIMATE_GEOMETRY,
                               DEFAULT_REFINE_CONTACT_RADIUS, DEFAULT_ROI_ESTIMATOR, DEFAULT_TEST_YAWS, DEFAULT_TRACKER,
                               MAX_REFINE_CONTACT_RADIUS, YAWS_HELP, check_prediction_flags, first_regions,
                               reestimate_rounds, refine_contact_radius_ok)
@@ -87,8 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--reestimate", type=int, default=None, metavar="N",
                         help="rounds of re-estimating the regions at the predicted pose and predicting again "
                              f"(0 = the first regions only; default {DEFAULT_REESTIMATE_GEOMETRY} for a geometry-only "
-                             f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input or one trained on "
-                             "the whole objects)")
+                             f"model, {DEFAULT_REESTIMATE_FEATURES} for a model with feature input, none for one "
+                             f"trained on the whole objects, {DEFAULT_REESTIMATE_CUE} for one with the region cue)")
     parser.add_argument("--yaws", type=int, default=DEFAULT_TEST_YAWS, metavar="K", help=YAWS_HELP)
     parser.add_argument("--max-points", type=int, default=None, metavar="N",
                         help="the model sees at most N points per region (evenly spaced; e.g. the training's "
@@ -248,6 +249,7 @@ def _timings(times: Any, t0: float) -> dict[str, float]:
 def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any, geometry: list,
              out_dirs: list[Path], times: Any, t0: float, threads: int) -> int:
     from semcorr.model.checkpoint import load_predictor
+    from semcorr.perception.cue import backbone_channels
     from semcorr.perception.pipeline import process_demonstration
     from semcorr.registry import create_backbone, create_part_matcher, create_roi_estimator, create_tracker
     from semcorr.timing import StageTimes, recording, stage
@@ -268,18 +270,19 @@ def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any,
         novel_roi = first_regions(objects, ns.novel_roi)
     except ValueError as exc:
         raise InputError(f"{ckpt}: {exc}") from None
-    rounds = reestimate_rounds(module.feature_dim > 0, ns.reestimate, objects)
-    if module.feature_dim and not hp.get("backbone"):
-        raise CheckpointError(f"checkpoint {ckpt}: the model takes {module.feature_dim}-dimensional features but the "
+    backbone_dim = backbone_channels(module.feature_dim, objects)  # a region cue's own channel is not a backbone's
+    rounds = reestimate_rounds(backbone_dim > 0, ns.reestimate, objects)
+    if backbone_dim and not hp.get("backbone"):
+        raise CheckpointError(f"checkpoint {ckpt}: the model takes {backbone_dim}-dimensional features but the "
                               "checkpoint does not say which backbone made them (hparams.backbone); retrain with a "
                               "current semcorr")
-    if module.feature_dim:
+    if backbone_dim:
         _check_plugin("backbones", hp["backbone"], f"checkpoint {ckpt}: its backbone")
     if novel_roi == "matcher":
         _check_plugin("part_matchers", ns.part_matcher, "--part-matcher")
 
     with stage("backbone load"):
-        backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if module.feature_dim else None
+        backbone = create_backbone(hp["backbone"], **(hp.get("backbone_kwargs") or {})) if backbone_dim else None
         if backbone is not None:
             backbone.to(device)
         matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None

@@ -227,6 +227,19 @@ def test_scene_up_is_the_table_normal_and_names_a_scene_without_a_table(tmp_path
         predict_scene(module, bad, whole_object_regions(bad), None, yaws=1)
 
 
+def _fit_tiny(trained, tmp_path, *flags: str):
+    """`semcorr fit` of a tiny model for 2 steps on the fixture's demonstration with ``flags``; its checkpoint."""
+    run = tmp_path / "run"
+    rc = main(["fit", "--config", str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"),
+               "--data.demos", f"[{trained / 'demo'}]", *flags,
+               "--data.steps", "2", "--data.num_points", "32", "--data.batch_size", "2", "--data.val_transforms", "1",
+               "--data.feature_cache_dir", str(tmp_path / "features"),
+               "--model.model_kwargs", "{emb_dim: 16, ff_dim: 16}", "--trainer.logger", "false",
+               "--trainer.enable_progress_bar", "false", "--run_dir", str(run)])
+    assert rc == 0
+    return next(run.rglob("*.ckpt"))
+
+
 @pytest.mark.slow
 def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
     """`--data.objects whole` trains on the demo's whole first-frame clouds (same motion, more points than the
@@ -245,15 +258,7 @@ def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
     with pytest.raises(ValueError, match="objects must be one of"):
         DemoDataModule(**common, objects="parts")
 
-    run = tmp_path / "run"
-    rc = main(["fit", "--config", str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "fit.yaml"),
-               "--plugin", "tiny_test", "--data.demos", f"[{trained / 'demo'}]", "--data.objects", "whole",
-               "--data.steps", "2", "--data.num_points", "32", "--data.batch_size", "2", "--data.val_transforms", "1",
-               "--data.feature_cache_dir", str(tmp_path / "features"),
-               "--model.model_kwargs", "{emb_dim: 16, ff_dim: 16}", "--trainer.logger", "false",
-               "--trainer.enable_progress_bar", "false", "--run_dir", str(run)])
-    assert rc == 0
-    ckpt = next(run.rglob("*.ckpt"))
+    ckpt = _fit_tiny(trained, tmp_path, "--plugin", "tiny_test", "--data.objects", "whole")
     assert CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu").hparams.objects == "whole"
 
     out = tmp_path / "out"
@@ -269,6 +274,31 @@ def test_fit_and_predict_on_the_whole_objects(trained, tmp_path, capsys):
                "--out", str(refused), "--novel-roi", "matcher"])
     assert rc == 2 and "trained on the whole objects" in capsys.readouterr().err
     assert not refused.exists()
+
+
+@pytest.mark.slow
+def test_fit_and_predict_with_the_region_cue(trained, tmp_path):
+    """`--data.objects cue` trains on the whole objects with the region as one more channel (geometry only: that
+    channel alone); `semcorr predict` then transfers the regions with the matcher and feeds the model the whole
+    objects with them as the cue."""
+    from semcorr.model.module import CrossPoseModule
+    from semcorr.perception.io import load_scene
+
+    ckpt = _fit_tiny(trained, tmp_path, "--data.objects", "cue", "--data.geometry_only", "true")
+    hp = CrossPoseModule.load_from_checkpoint(ckpt, map_location="cpu").hparams
+    assert hp.objects == "cue" and hp.feature_dim == 1 and hp.backbone is None
+
+    out = tmp_path / "out"
+    rc = main(["predict", "--ckpt", str(ckpt), "--demo", str(trained / "demo"), "--scene", str(trained / "scene"),
+               "--out", str(out), "--part-matcher", "nearest_neighbor", "--no-refine", "--yaws", "1"])
+    assert rc == 0
+    record = json.loads((out / "scene" / "prediction.json").read_text())
+    scene = load_scene(trained / "scene")
+    assert record["objects"] == "cue" and record["regions"]["source"] == "nearest_neighbor"
+    assert record["reestimation"] == []  # none by default for a cue model
+    # the model saw the whole objects; the regions are a part of them
+    assert record["model_points"]["manipulator"] > 0.9 * scene.mask_a.sum()
+    assert 0 < record["roi_points"]["manipulator"] < record["model_points"]["manipulator"]
 
 
 def test_picture_colours_avoid_the_scene_and_each_other():

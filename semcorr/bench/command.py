@@ -11,8 +11,9 @@ the regions of interaction; ``taxpose``, the baseline as TAX-Pose works: geometr
 on the whole objects (no region of interaction, no part matcher, no re-estimation); ``taxpose-roi``: the
 TAX-Pose model inside our region-of-interaction pipeline; ``semcorr-whole``: our model, geometry only, on
 the whole objects like ``taxpose``; ``semcorr-whole-sem``: the same with the backbone's features (the
-semantic ablation without the region of interaction and the part matcher); ``semcorr-vn*``: the equivariant
-model.
+semantic ablation without the region of interaction and the part matcher); ``semcorr-cue`` and
+``semcorr-cue-nosem``: our model on the whole objects with the regions as a per-point cue channel (with and
+without the backbone's features); ``semcorr-vn*``: the equivariant model.
 
 Resumable: each finished (method, shots, seed) is written atomically to ``OUT/runs/<method>/shots<k>/
 seed<s>.json`` and skipped on the next run when its config matches (a record or checkpoint that cannot be read

@@ -106,7 +106,7 @@ class BenchConfig:
     def rounds(self, method: str) -> int:
         """Region re-estimation rounds used for ``method`` (none for a whole-object method)."""
         m = METHODS[method]
-        return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate)
+        return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate, m.objects)
 
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed: what its training

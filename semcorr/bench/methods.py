@@ -16,17 +16,19 @@ BENCH_VERSION = 2
 class Method:
     """A benchmarked method: a model plugin, whether it gets the backbone's features, and whether it sees
     the whole objects (as TAX-Pose does: no region of interaction in training, no part matcher and no
-    region re-estimation on the test pairs) instead of the regions of interaction."""
+    region re-estimation on the test pairs) instead of the regions of interaction, or (``region_cue``) the whole
+    objects with the regions of interaction as a per-point cue channel (a part matcher's on the test pairs)."""
 
     model: str
     features: bool
     label: str
     whole_objects: bool = False
+    region_cue: bool = False
 
     @property
     def objects(self) -> str:
         """The model's input kind (``semcorr.defaults.OBJECTS``)."""
-        return "whole" if self.whole_objects else "region"
+        return "whole" if self.whole_objects else "cue" if self.region_cue else "region"
 
     @property
     def se3_equivariant(self) -> bool:
@@ -43,6 +45,10 @@ METHODS: dict[str, Method] = {
     "semcorr-whole": Method("semcorr", False, "Our model, geometry only, on the whole objects", whole_objects=True),
     "semcorr-whole-sem": Method("semcorr", True, "Our model with semantic features, on the whole objects",
                                 whole_objects=True),
+    "semcorr-cue": Method("semcorr", True, "Our model with semantic features, on the whole objects with the region "
+                                           "as a cue", region_cue=True),
+    "semcorr-cue-nosem": Method("semcorr", False, "Our model, geometry only, on the whole objects with the region as "
+                                                  "a cue", region_cue=True),
     "semcorr-vn": Method("semcorr_vn", True, "Equivariant model (Vector Neurons), semantic, on the regions"),
     "semcorr-vn-nosem": Method("semcorr_vn", False, "Equivariant model (Vector Neurons), geometry only, on the "
                                                     "regions"),

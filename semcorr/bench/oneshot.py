@@ -52,7 +52,8 @@ class OneShotConfig:
     wandb_command: str = "demo"
     wandb_group: str | None = None
     #: which clouds the model is trained and run on: "region" (the regions of interaction, the paper's method)
-    #: or "whole" (the whole objects, as TAX-Pose does: no part matcher, no re-estimation)
+    #: "whole" (the whole objects, as TAX-Pose does: no part matcher, no re-estimation) or "cue" (the whole
+    #: objects with the regions as a per-point cue channel)
     objects: str = "region"
     #: first regions on the novel pair: "matcher", "oracle" or "whole" (the whole objects, narrowed by
     #: reestimate); None = "whole" for objects="whole", else "matcher"
@@ -251,7 +252,8 @@ def run(cfg: OneShotConfig, run_dir: Path) -> dict[str, Any]:
     roi = process_demonstration(demo, backbone, roi_estimator, create_tracker(cfg.tracker))
     pair = training_pair(demo, roi, cfg.objects, backbone,
                          {"source": str(run_dir / "demo"), "backbone": cfg.backbone if backbone else None})
-    what = "whole objects" if cfg.objects == "whole" else "region of interaction"
+    what = {"whole": "whole objects", "cue": "whole objects with the region cue"}.get(cfg.objects,
+                                                                                     "region of interaction")
     what += f" + {cfg.backbone} features" if backbone else " (geometry only)"
     lap(f"{what} ({len(pair.points_a)} + {len(pair.points_b)} points)", t0)
 
@@ -318,8 +320,9 @@ def main(argv: list[str] | None = None) -> int:
                              "off: the model sees geometry only and the backbone drives the part matcher; "
                              "measured better on novel mugs)")
     parser.add_argument("--objects", choices=OBJECTS, default=defaults.objects,
-                        help="train and predict on the regions of interaction (default, the paper's method) or on "
-                             "the whole objects (as TAX-Pose does: no part matcher, no re-estimation)")
+                        help="train and predict on the regions of interaction (default, the paper's method), on "
+                             "the whole objects (as TAX-Pose does: no part matcher, no re-estimation), or on the "
+                             "whole objects with the regions as a per-point cue (cue)")
     parser.add_argument("--novel-roi", choices=("matcher", "oracle", "whole"), default=defaults.novel_roi,
                         help="regions on the novel pair: transferred by the part matcher (default), the oracle's, "
                              "or the whole objects (narrowed by --reestimate N); not with --objects whole")

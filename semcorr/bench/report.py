@@ -138,7 +138,8 @@ def _inputs_text(cfg: BenchConfig) -> str:
             return f"`{m}` whole objects"
         rounds, source = cfg.rounds(m), cfg.region_source(m)
         source = f"`{cfg.profile.part_matcher}` matcher" if source == "matcher" else source
-        return f"`{m}` {source} regions{f' + {rounds} re-estimation rounds' if rounds else ''}"
+        what = f"whole objects with {source} regions as a cue" if METHODS[m].region_cue else f"{source} regions"
+        return f"`{m}` {what}{f' + {rounds} re-estimation rounds' if rounds else ''}"
 
     return "; ".join(one(m) for m in cfg.methods)
 

@@ -69,17 +69,20 @@ class Workspace:
 
     def pair(self, i: int, features: bool, objects: str = "region"):
         """Training pair of demo ``i``: its regions of interaction, or (``objects="whole"``) the whole
-        first-frame object clouds with the same demonstrated motion (memoised)."""
+        first-frame object clouds with the same demonstrated motion, or (``"cue"``) those with the region as a
+        per-point cue (memoised)."""
         from semcorr.model.demo_data import training_pair
+        from semcorr.perception.cue import CUE_CHANNELS
 
         def make():
             pair = training_pair(self.demo(i), self.roi(i), objects,
                                  self.backbone() if features else None,
                                  {"source": self.demo(i).name, "backbone": self.cfg.profile.model_backbone()[0]},
                                  feature_cache_dir=self.feature_cache)
-            if not features:
-                pair = replace(pair, feats_a=np.zeros((len(pair.points_a), 0), np.float32),
-                               feats_b=np.zeros((len(pair.points_b), 0), np.float32),
+            if not features:  # geometry only: no backbone channels (a region cue's own channel stays)
+                keep = CUE_CHANNELS if objects == "cue" else 0
+                pair = replace(pair, feats_a=pair.feats_a[:, pair.feature_dim - keep:],
+                               feats_b=pair.feats_b[:, pair.feature_dim - keep:],
                                meta={**pair.meta, "backbone": None})
             return pair
 

@@ -30,11 +30,18 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
                   feature_cache_dir: Any = None) -> TrainingPair:
     """The training pair of demonstration ``demo`` whose region of interaction is ``roi``: the regions
     (``objects="region"``) or the whole first-frame object clouds with the same demonstrated motion and up
-    direction (``"whole"``; features from ``backbone``, None = geometry only)."""
-    if check_objects(objects, "training_pair") == "whole":
+    direction (``"whole"``; features from ``backbone``, None = geometry only), or those whole clouds with the
+    region as one more feature channel (``"cue"``: :func:`semcorr.perception.cue.with_region_cue`, marking the
+    points of the region's clouds ``roi.a``/``roi.b``, as the region methods train on them)."""
+    if check_objects(objects, "training_pair") in ("whole", "cue"):
         from semcorr.perception.pipeline import demo_clouds
 
         a, b = demo_clouds(demo, backbone, feature_cache_dir=feature_cache_dir)
+        if objects == "cue":  # marked: exactly the region's points (its masks may be dilated)
+            from semcorr.perception.cue import pixel_mask, with_region_cue
+
+            a = with_region_cue(a, pixel_mask(roi.a.pixels, roi.mask_a.shape))
+            b = with_region_cue(b, pixel_mask(roi.b.pixels, roi.mask_b.shape))
         roi = replace(roi, a=a, b=b)
     return pair_from_roi(roi, {**meta, "objects": objects})
 
@@ -48,7 +55,8 @@ class DemoDataModule(CrossPoseDataModule):
     ``tracker`` pick the region-of-interaction estimator and the pose tracker. ``objects``: train on the
     regions of interaction (``"region"``, the paper's method) or on the whole first-frame object clouds with
     the same demonstrated motion (``"whole"``, as TAX-Pose does; linked to the model's ``objects`` so
-    ``semcorr predict`` feeds it whole objects too). ``feature_cache_dir``: where feature maps are cached
+    ``semcorr predict`` feeds it whole objects too), or on the whole clouds with the region as a per-point cue
+    (``"cue"``: one more feature channel). ``feature_cache_dir``: where feature maps are cached
     (default ``~/.cache/semcorr/features``).
     """
 
@@ -61,7 +69,7 @@ class DemoDataModule(CrossPoseDataModule):
         roi_estimator: str = DEFAULT_ROI_ESTIMATOR,
         roi_kwargs: dict[str, Any] | None = None,
         tracker: str = DEFAULT_TRACKER,
-        objects: Literal["region", "whole"] = "region",
+        objects: Literal["region", "whole", "cue"] = "region",
         feature_cache_dir: str | None = None,
         **kwargs: Any,
     ) -> None:
@@ -94,8 +102,8 @@ class DemoDataModule(CrossPoseDataModule):
                             "roi_estimator": self.roi_name, "d_thres": roi.d_thres}
                     pair = training_pair(demo, roi, self.objects, backbone, meta, self.feature_cache_dir)
                     pairs.append(pair)
-                    log.info("demo %s: %s of %d + %d points", path, "whole objects" if self.objects == "whole"
-                             else "RoI", len(pair.points_a), len(pair.points_b))
+                    what = {"whole": "whole objects", "cue": "whole objects with the RoI cue"}.get(self.objects, "RoI")
+                    log.info("demo %s: %s of %d + %d points", path, what, len(pair.points_a), len(pair.points_b))
             self._demo_pairs = pairs
         return self._demo_pairs
 

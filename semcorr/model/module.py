@@ -34,7 +34,8 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
     ``backbone``/``backbone_kwargs`` record which feature backbone made the training features (None:
     geometry only), so prediction can compute the novel scene's features the same way; ``objects`` records
     which clouds the model was trained on (``"region"``: the regions of interaction; ``"whole"``: the whole
-    objects), so prediction feeds it the same kind.
+    objects; ``"cue"``: the whole objects with the region as one more feature channel), so prediction feeds it
+    the same kind.
     """
 
     def __init__(
@@ -50,7 +51,7 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         backbone: str | None = None,
         backbone_kwargs: dict[str, Any] | None = None,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - jsonargparse needs a plain default
-        objects: Literal["region", "whole"] = "region",
+        objects: Literal["region", "whole", "cue"] = "region",
         yaw_frame: Literal["none", "layout"] = "none",
     ) -> None:
         super().__init__()

@@ -194,7 +194,7 @@ class CrossPosePredictor(CrossPoseFrames, nn.Module):
         backbone: str | None = None,
         backbone_kwargs: dict[str, Any] | None = None,
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - the same signature as CrossPoseModule
-        objects: Literal["region", "whole"] = "region",
+        objects: Literal["region", "whole", "cue"] = "region",
         yaw_frame: Literal["none", "layout"] = "none",
     ) -> None:
         super().__init__()
