@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from semcorr.perception.cue import CUE_CHANNELS, backbone_channels, cue_column, region_cue, with_region_cue
+from semcorr.perception.cue import CUE_CHANNELS, backbone_channels, region_cue, with_region_cue
 from semcorr.types import ObjectCloud
 
 
@@ -25,7 +25,7 @@ def test_region_cue_marks_the_points_whose_pixel_is_in_the_mask():
     cued = with_region_cue(cloud, mask)
     assert cued.features.shape == (4, 2 + CUE_CHANNELS) and cued.features.dtype == np.float32
     np.testing.assert_array_equal(cued.features[:, :2], cloud.features)  # the backbone's channels untouched
-    np.testing.assert_array_equal(cue_column(cued.features)[:, 0], [1.0, 0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(cued.features[:, -1], [1.0, 0.0, 1.0, 0.0])
     np.testing.assert_array_equal(cued.points, cloud.points)
     np.testing.assert_array_equal(cued.pixels, cloud.pixels)
     # geometry only: the cue is the only channel

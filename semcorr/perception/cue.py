@@ -3,8 +3,9 @@ point, which part interacts (``objects="cue"``, :data:`semcorr.defaults.OBJECTS`
 
 The cue is one more feature channel after the backbone's (or the only one, geometry only): 1.0 on the points
 whose pixel lies in the region's 2-D mask, 0.0 elsewhere. Training marks the points of the demonstration's
-region of interaction (eq 1–3), the points a region model trains on; prediction from the part matcher's transferred masks (or their
-re-estimation at the predicted pose), so the model sees the same kind of input in both.
+region of interaction (eq 1–3), the points a region model trains on; prediction marks the part matcher's
+transferred masks (or their re-estimation at the predicted pose), so the model sees the same kind of input in
+both.
 """
 
 from __future__ import annotations
@@ -44,11 +45,6 @@ def with_region_cue(cloud: ObjectCloud, mask: np.ndarray) -> ObjectCloud:
     cue = region_cue(cloud, mask)[:, None]
     feats = np.asarray(cloud.features, np.float32)
     return ObjectCloud(cloud.points, cloud.pixels, np.concatenate([feats, cue], axis=1))
-
-
-def cue_column(features: np.ndarray) -> np.ndarray:
-    """(N, C + 1) features of a cue cloud → its (N, 1) cue column (the backbone's features dropped)."""
-    return np.asarray(features, np.float32)[:, -CUE_CHANNELS:]
 
 
 def backbone_channels(feature_dim: int, objects: str) -> int:
