@@ -5,7 +5,7 @@ prints a table and writes JSON to --out.
 
 The pair (geometry only, no perception in the loop): A, a mug-like cylinder (radius 4 cm, 10 cm tall) with a
 handle-like arc on one side; B, a rack-like pole (30 cm) with a peg; the goal a fixed random rigid transform
-of A. Two ways of feeding it, one row each per model (``--sampling``):
+of A (``--bottom``: A gets a bottom disc, see :func:`synthetic_pair`). Two ways of feeding it, one row each per model (``--sampling``):
 
 - ``fixed``: the same ``--num-points`` points per object at every step (memorising one input);
 - ``resampled``: every step draws ``--num-points`` of ``--pool`` points on the same surfaces, as the
@@ -36,8 +36,14 @@ import torch
 from semcorr.paths import atomic_write_text
 
 
-def synthetic_pair(n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """(A (n, 3), B (n, 3)) points on the mug-like and rack-like surfaces, metres, z up; A stands beside B."""
+def synthetic_pair(n: int, generator: torch.Generator, bottom: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """(A (n, 3), B (n, 3)) points on the mug-like and rack-like surfaces, metres, z up; A stands beside B.
+
+    The open cylinder with its handle centred at mid-height is symmetric under a half-turn about the
+    handle's direction, so no rotation-equivariant frame of A can be fixed by its shape (an equivariant
+    function of a symmetric input is symmetric: the frame of a draw and of its half-turned twin are equally
+    likely). ``bottom``: a fifth of A's wall points move onto a bottom disc at z = 0 instead, which breaks
+    that symmetry, as a real mug's bottom does."""
     t = torch.rand(n, generator=generator) * 2 * math.pi
     z = torch.rand(n, generator=generator) * 0.1
     a = torch.stack([0.04 * t.cos(), 0.04 * t.sin(), z], dim=-1)
@@ -49,6 +55,12 @@ def synthetic_pair(n: int, generator: torch.Generator) -> tuple[torch.Tensor, to
     k = n // 4  # the peg, 45° up from the pole at 20 cm
     s = torch.rand(k, generator=generator) * 0.1
     b[:k] = torch.stack([s * 0.7, torch.zeros(k), 0.2 + s * 0.7], dim=-1)
+    if bottom:  # the last fifth of A: a disc, uniform in area, from a generator of its own (B, the rest of A
+        k = n // 5  # and whatever the caller draws next stay the same)
+        disc = torch.Generator().manual_seed(generator.initial_seed() + 1)
+        r = 0.04 * torch.rand(k, generator=disc).sqrt()
+        phi = torch.rand(k, generator=disc) * 2 * math.pi
+        a[n - k:] = torch.stack([r * phi.cos(), r * phi.sin(), torch.zeros(k)], dim=-1)
     return a + torch.tensor([0.3, 0.1, 0.0]), b
 
 
@@ -58,7 +70,7 @@ def fit(name: str, model_kwargs: dict[str, Any], sampling: str, args: argparse.N
 
     torch.manual_seed(args.seed)
     g = torch.Generator().manual_seed(args.seed)
-    pool_a, pool_b = synthetic_pair(args.pool, g)
+    pool_a, pool_b = synthetic_pair(args.pool, g, bottom=args.bottom)
     T_goal = random_se3(1, generator=g)[0]
     B, N = args.batch_size, args.num_points
     fixed = (torch.randint(0, args.pool, (N,), generator=g), torch.randint(0, args.pool, (N,), generator=g))
@@ -127,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--num-points", type=int, default=256)
     parser.add_argument("--pool", type=int, default=2000, help="points per surface to draw from (resampled)")
     parser.add_argument("--eval-draws", type=int, default=16)
+    parser.add_argument("--bottom", action="store_true",
+                        help="close the mug-like cylinder with a bottom disc (breaks its half-turn symmetry, so an "
+                             "equivariant frame can be fixed by the shape; default: the open cylinder)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--out", default=None, help="write the results as JSON here")

@@ -400,7 +400,10 @@ def test_smoke_rack_bench_uses_one_fixed_rack(tmp_path):
     assert "Racks: 1, 1 peg each, standing at a fixed place." in (out / "results.md").read_text()
     record = json.loads((out / "runs" / "taxpose" / "shots1" / "seed0.json").read_text())
     assert record["config"]["rack_placement"] == "fixed" and len(record["per_pair"]) == 2
-    assert all({"on_rack", "touches_table", "at_rest", "handle_view_deg"} <= set(d) for d in record["details"])
+    assert all({"on_rack", "touches_table", "at_rest", "handle_view_deg", "rot_err_body_deg",
+                "err_axis_from_handle_deg", "err_axis_from_mug_axis_deg"} <= set(d) for d in record["details"])
+    for d in record["details"]:  # the body-frame angle is the same rotation error as the camera frame's
+        assert d["rot_err_body_deg"] == pytest.approx(d["rot_err_deg"], abs=0.2)
     assert len(record["train_handle_view_deg"]) == 1 and 0 <= record["train_handle_view_deg"][0] <= 180
     # features on the whole objects: trained and tested with the backbone, no matcher
     sem = json.loads((out / "runs" / "semcorr-whole-sem" / "shots1" / "seed0.json").read_text())

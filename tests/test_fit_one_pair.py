@@ -27,6 +27,14 @@ def test_the_pair_is_seeded_and_shaped_as_documented():
     assert torch.equal(a1, a2) and torch.equal(b1, b2) and a1.shape == b1.shape == (500, 3)
     assert 0.0 <= float(a1[:, 2].min()) and float(a1[:, 2].max()) <= 0.1 + 1e-6  # the mug: 10 cm tall
     assert float(b1[:, 2].max()) <= 0.3 + 1e-6 and float(b1[:, 2].max()) > 0.25  # the pole: 30 cm
+    a3, b3 = script.synthetic_pair(500, torch.Generator().manual_seed(3), bottom=True)
+    disc = a3[-100:] - torch.tensor([0.3, 0.1, 0.0])
+    assert torch.equal(b3, b1) and torch.equal(a3[:400], a1[:400])  # only the last fifth of A moves
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    script.synthetic_pair(500, g1)
+    script.synthetic_pair(500, g2, bottom=True)
+    assert torch.equal(torch.rand(4, generator=g1), torch.rand(4, generator=g2))  # the goal drawn next: the same
+    assert float(disc[:, 2].abs().max()) < 1e-6 and float(disc[:, :2].norm(dim=-1).max()) <= 0.04 + 1e-6
 
 
 def test_writes_one_row_per_model_and_sampling(tmp_path, capsys):

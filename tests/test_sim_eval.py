@@ -239,3 +239,31 @@ def test_pour_pose_error_and_handle_view(assets):
     assert handle_view_deg(a, T_mug, _T([1.0, 0.0, 0.8])) == pytest.approx(0.0, abs=0.1)
     assert handle_view_deg(a, T_mug, _T([-1.0, 0.0, 0.8])) == pytest.approx(180.0, abs=0.1)
     assert handle_view_deg(a, T_mug, _T([0.0, 1.0, 0.8])) == pytest.approx(90.0, abs=0.1)
+
+
+def test_rack_pose_error_axes_name_the_mug_axis_a_pose_is_turned_about(assets):
+    """The error rotation is read in the mug's own frame: a half-turn about the handle's direction, a turn
+    about the mug's axis and a turn about the third axis are told apart wherever the oracle pose is."""
+    from semcorr.sim.oracle import rack_pose_error_axes
+
+    a, _ = assets["train"]
+    hc = np.asarray(a.geometry.handle_center)
+    handle = np.array([hc[0], hc[1], 0.0]) / np.linalg.norm(hc[:2])
+    goal = _T([0.3, -0.1, 0.4], Rotation.from_euler("xyz", [40, -70, 15], degrees=True).as_matrix())
+    assert rack_pose_error_axes(a, goal, goal) == {"rot_err_body_deg": 0.0, "err_axis_from_mug_axis_deg": 90.0,
+                                                   "err_axis_from_handle_deg": 90.0}
+    flip = goal @ _T([0, 0, 0], Rotation.from_rotvec(np.pi * handle).as_matrix())  # in the mug's frame
+    err = rack_pose_error_axes(a, flip, goal)
+    assert err["rot_err_body_deg"] == pytest.approx(180.0, abs=0.1)
+    assert err["err_axis_from_handle_deg"] == pytest.approx(0.0, abs=0.1)
+    assert err["err_axis_from_mug_axis_deg"] == pytest.approx(90.0, abs=0.1)
+    spin = goal @ _T([0, 0, 0], Rotation.from_euler("z", 0.5).as_matrix())
+    err = rack_pose_error_axes(a, spin, goal)
+    assert err["rot_err_body_deg"] == pytest.approx(np.degrees(0.5), abs=0.1)
+    assert err["err_axis_from_mug_axis_deg"] == pytest.approx(0.0, abs=0.1)
+    third = np.cross([0.0, 0.0, 1.0], handle)
+    world_turn = _T([0, 0, 0], Rotation.from_rotvec(2.0 * (goal[:3, :3] @ third)).as_matrix())  # the same, in world
+    err = rack_pose_error_axes(a, world_turn @ goal, goal)
+    assert err["rot_err_body_deg"] == pytest.approx(np.degrees(2.0), abs=0.1)
+    assert err["err_axis_from_handle_deg"] == pytest.approx(90.0, abs=0.1)
+    assert err["err_axis_from_mug_axis_deg"] == pytest.approx(90.0, abs=0.1)

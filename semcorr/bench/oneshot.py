@@ -136,17 +136,22 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
     """Task geometry of a simulated scene's prediction, for failure analysis: Mug-Pour, where the moved
     manipulator's mouth and tilt end up against the oracle's (:func:`semcorr.sim.oracle.pour_pose_error`);
     Mug-Rack, how the camera sees the mug's handle (:func:`semcorr.sim.oracle.handle_view_deg`, which needs
-    no prediction: pass None)."""
+    no prediction: pass None) and, with a prediction, about which of the mug's axes it is turned from the
+    oracle's pose (:func:`semcorr.sim.oracle.rack_pose_error_axes`)."""
     from semcorr.sim import asset_from_meta
-    from semcorr.sim.oracle import handle_view_deg, pour_pose_error
+    from semcorr.sim.oracle import handle_view_deg, pour_pose_error, rack_pose_error_axes
 
     meta = scene_or_demo.meta
     mug = asset_from_meta(meta["asset_a"], asset_cache)
     if mug.geometry is None or (meta["task"] == "rack" and mug.geometry.handle_center is None):
         return {}  # a user object without mug geometry: nothing to measure
     if meta["task"] == "rack":
-        return {"handle_view_deg": handle_view_deg(mug, np.asarray(meta["T_world_from_a"], float),
-                                                   np.asarray(meta["T_world_from_camera"], float))}
+        out = {"handle_view_deg": handle_view_deg(mug, np.asarray(meta["T_world_from_a"], float),
+                                                  np.asarray(meta["T_world_from_camera"], float))}
+        if T_goal_from_observed is not None and "T_world_from_a_goal" in meta:
+            out.update(rack_pose_error_axes(mug, scene_goal_world(scene_or_demo, T_goal_from_observed),
+                                            np.asarray(meta["T_world_from_a_goal"], float)))
+        return out
     if T_goal_from_observed is None:
         raise ValueError("pose_diagnostics: a Mug-Pour scene needs the predicted T_goal_from_observed")
     return pour_pose_error(mug, scene_goal_world(scene_or_demo, T_goal_from_observed),

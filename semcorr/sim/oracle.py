@@ -117,6 +117,33 @@ def pour_pose_error(mug_a: ObjectAsset, T_world_from_a: np.ndarray, T_world_from
             "tilt_deg": round(tilt, 1), "tilt_err_deg": round(tilt - _tilt_deg(T_world_from_a_oracle), 1)}
 
 
+def _line_angle_deg(u: np.ndarray, v: np.ndarray) -> float:
+    """Angle (deg, 0–90) between the lines along 3-vectors ``u`` and ``v`` (90 when either vanishes)."""
+    n = float(np.linalg.norm(u) * np.linalg.norm(v))
+    if n < 1e-12:
+        return 90.0
+    return float(np.degrees(np.arccos(np.clip(abs(float(u @ v)) / n, 0.0, 1.0))))
+
+
+def rack_pose_error_axes(mug: ObjectAsset, T_world_from_mug: np.ndarray, T_world_from_mug_oracle: np.ndarray
+                         ) -> dict[str, float]:
+    """About which of the mug's own axes a predicted pose is turned from the oracle's (both (4, 4) world
+    poses): the error rotation in the mug's frame, ``R_oracleᵀ R``, as an angle and an axis, and the angles
+    (deg, 0–90, between lines) of that axis from the mug's axis of revolution (+z) and from its handle's
+    direction (the axis to ``handle_center``, horizontal in the mug's frame). A half-turn about the handle's
+    direction reads ``rot_err_body_deg`` ≈ 180 and ``err_axis_from_handle_deg`` ≈ 0."""
+    g = mug.require_geometry("rack_pose_error_axes")
+    R = np.asarray(T_world_from_mug_oracle, float)[:3, :3].T @ np.asarray(T_world_from_mug, float)[:3, :3]
+    rotvec = Rotation.from_matrix(R).as_rotvec()
+    angle = float(np.degrees(np.linalg.norm(rotvec)))
+    out = {"rot_err_body_deg": round(angle, 1),
+           "err_axis_from_mug_axis_deg": round(_line_angle_deg(rotvec, np.array([0.0, 0.0, 1.0])), 1)}
+    if g.handle_center is not None:
+        handle = np.array([g.handle_center[0], g.handle_center[1], 0.0])
+        out["err_axis_from_handle_deg"] = round(_line_angle_deg(rotvec, handle), 1)
+    return out
+
+
 def handle_view_deg(mug: ObjectAsset, T_world_from_mug: np.ndarray, T_world_from_camera: np.ndarray) -> float:
     """Angle (deg) between the direction from a mug's axis to its handle and the direction from the mug to
     the camera, both in the horizontal plane (world): 0 = the handle faces the camera, 180 = it is behind the
