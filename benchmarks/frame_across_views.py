@@ -1,0 +1,191 @@
+"""Does an equivariant model's per-object frame stay on the object when the view changes? For a trained
+``semcorr_vn`` checkpoint (one invariant frame per object) and a bench run's test scenes, the frame of the
+manipulator A in every scene, read in A's own body frame (the simulator knows A's pose), compared across the
+scenes of the same object and across new draws of one view's points, beside two references from the points
+alone (their PCA frame; whether the view's normals find a mug's axis): prints a table and writes JSON to --out.
+
+    python benchmarks/frame_across_views.py --ckpt RUN/runs/semcorr-vn-whole/shots1/seed0/model.ckpt \\
+        --out FILE.json -- mug-rack --setting arbitrary --test-objects training --max-points 256
+
+Everything after ``--`` is the task and the flags of ``semcorr bench TASK`` that made the run (its test pairs,
+objects and views; ``--out`` is not needed). A frame that ignored the view would read the same in the body
+frame in every scene of one object (0°); the redraw rows say how much of the spread a new draw of the same
+view's points gives alone. The model sees what the bench's prediction gives it: A's and B's whole observed
+clouds, at most ``--max-points`` evenly spaced points each (the bench's flag), or ``--draws`` random subsets
+of that many for the redraw rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from semcorr.paths import atomic_write_text
+
+
+#: the median angle between two independent uniformly random rotations (the angle's distribution function
+#: (θ - sin θ)/π reaches 1/2 there): what frames that ignore the object would give
+RANDOM_MEDIAN_DEG = 132.35
+
+
+def angle_deg(z1: np.ndarray, z2: np.ndarray) -> float:
+    """Rotation angle (deg) between two frames (3, 3), rows the axes."""
+    R = z1.T @ z2
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def median_pairwise_deg(frames: list[np.ndarray]) -> float | None:
+    """Median angle between every two of ``frames`` (None for fewer than 2)."""
+    angles = [angle_deg(a, b) for a, b in combinations(frames, 2)]
+    return float(np.median(angles)) if angles else None
+
+
+def body_frame(module, points_a: np.ndarray, points_b: np.ndarray, up: np.ndarray,
+               R_camera_from_body: np.ndarray) -> np.ndarray:
+    """A's frame (3, 3), rows the axes, in A's body frame: the model's invariant frame of A (in its normalised
+    input frame, as prediction computes it) turned back to the camera frame and then into the body's."""
+    import torch
+
+    pa = torch.as_tensor(points_a, dtype=torch.float32)[None]
+    pb = torch.as_tensor(points_b, dtype=torch.float32)[None]
+    with torch.no_grad():
+        pa_n, _, (_, R_up) = module._normalise(pa, pb, module._up(up, 1))
+        embedding, _ = module.model.embed(pa_n, torch.zeros(1, pa.shape[1], 0), "a")
+        z_n = module.model.embed_a.invariant.frame(embedding.vectors)[0, 0].double()  # rows: axes, normalised frame
+    z_camera = z_n.numpy() @ R_up[0].double().numpy()  # v_n = R_up v_camera
+    return z_camera @ R_camera_from_body
+
+
+def pca_frame(points: np.ndarray) -> np.ndarray:
+    """A frame of the points alone (3, 3), rows the axes: their principal axes by decreasing variance, each of
+    the first two signed so the points' third moment along it is positive, the third their cross product.
+    A reference: what a frame from one view's shape, with no learning, gives across views."""
+    x = points - points.mean(axis=0)
+    V = np.linalg.eigh(np.cov(x.T))[1][:, ::-1].T.copy()
+    for i in range(2):
+        V[i] *= 1.0 if np.sum((x @ V[i]) ** 3) >= 0 else -1.0
+    return np.stack([V[0], V[1], np.cross(V[0], V[1])])
+
+
+def normals_axis_error_deg(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16) -> float:
+    """Angle (deg, 0–90) between a mug's axis of revolution (body +z) and the direction its surface normals
+    are most nearly perpendicular to (the least eigenvector of their second moment; a cylinder's wall normals
+    are all perpendicular to its axis): whether a view's normals find the axis. ``points`` (N, 3), camera frame."""
+    import torch
+
+    from semcorr.geometry import local_normals
+
+    n = local_normals(torch.as_tensor(points, dtype=torch.float64)[None], k, len(points))[0].numpy()
+    axis_body = R_camera_from_body.T @ np.linalg.eigh(n.T @ n)[1][:, 0]
+    return float(np.degrees(np.arccos(min(1.0, abs(float(axis_body[2]))))))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    bench_argv = argv[argv.index("--") + 1:] if "--" in argv else []
+    own = argv[: argv.index("--")] if "--" in argv else argv
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--ckpt", required=True, help="a semcorr_vn checkpoint with invariant_frame object")
+    parser.add_argument("--draws", type=int, default=8, help="random subsets per view for the redraw rows")
+    parser.add_argument("--redraw-views", type=int, default=5, help="views (the first test pairs) with redraw rows")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=None, help="write the results as JSON here")
+    args = parser.parse_args(own)
+    if not bench_argv:
+        parser.error("give the bench run's task and flags after --, e.g. -- mug-rack --setting arbitrary")
+    if args.draws < 2 or args.redraw_views < 0:
+        parser.error("--draws must be >= 2 and --redraw-views >= 0")
+
+    import torch
+
+    from semcorr.bench.command import parse
+    from semcorr.bench.run import load_checkpoint
+    from semcorr.bench.workspace import Workspace
+    from semcorr.inference import spread_subset
+    from semcorr_plugins.models.vn_layers import VNObjectFrameInvariant
+
+    torch.manual_seed(args.seed)
+    module = load_checkpoint(Path(args.ckpt)).eval()
+    invariant = getattr(getattr(module.model, "embed_a", None), "invariant", None)
+    if not isinstance(invariant, VNObjectFrameInvariant):
+        parser.error(f"{args.ckpt}: not a semcorr_vn model with one invariant frame per object")
+    task, flags = bench_argv[0], bench_argv[1:]
+    cfg, _ = parse(task, [*flags, "--out", os.devnull] if "--out" not in flags else flags)
+    ws = Workspace(cfg, Path(os.devnull))
+    n = cfg.max_points or cfg.profile.num_points
+    rng = np.random.default_rng(args.seed)
+
+    per_object: dict[str, list[np.ndarray]] = {}
+    per_object_pca: dict[str, list[np.ndarray]] = {}
+    views, redraw, axis_errors = [], [], []
+    for k, j in enumerate(cfg.test_indices()):
+        scene = ws.scene(j)
+        full_a, full_b = ws.full_clouds(j)
+        T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
+        R_cb = (np.linalg.inv(T_wc) @ np.asarray(scene.meta["T_world_from_a"], float))[:3, :3]
+        a, b = spread_subset(full_a, n).points, spread_subset(full_b, n).points
+        z = body_frame(module, a, b, ws.up(j), R_cb)
+        name = ws.test_pool[j][0].name
+        per_object.setdefault(name, []).append(z)
+        per_object_pca.setdefault(name, []).append(pca_frame(a) @ R_cb)
+        axis_errors.append(normals_axis_error_deg(a, R_cb))
+        views.append({"scene": scene.name, "object": name, "frame_in_body": z.round(4).tolist(),
+                      "normals_axis_error_deg": round(axis_errors[-1], 1)})
+        if k < args.redraw_views:
+            frames = []
+            for _ in range(args.draws):
+                ia = rng.choice(len(full_a), size=min(n, len(full_a)), replace=False)
+                ib = rng.choice(len(full_b), size=min(n, len(full_b)), replace=False)
+                frames.append(body_frame(module, full_a.points[ia], full_b.points[ib], ws.up(j), R_cb))
+            redraw.append({"scene": scene.name, "object": name, "spread_deg": median_pairwise_deg(frames)})
+
+    rows = [{"object": name, "views": len(frames), "spread_deg": median_pairwise_deg(frames),
+             "pca_spread_deg": median_pairwise_deg(per_object_pca[name])} for name, frames in per_object.items()]
+    all_frames = [z for frames in per_object.values() for z in frames]
+    pca_overall = median_pairwise_deg([z for frames in per_object_pca.values() for z in frames])
+
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"A's frame in its body frame across views ({args.ckpt})")
+    for col in ("object", "views", "median angle between views (°)", "the points' PCA frame (°)"):
+        table.add_column(col, justify="right")
+
+    def cell(v: float | None) -> str:
+        return "–" if v is None else f"{v:.1f}"
+
+    for r in rows:
+        table.add_row(r["object"], str(r["views"]), cell(r["spread_deg"]), cell(r["pca_spread_deg"]))
+    overall = median_pairwise_deg(all_frames)
+    table.add_row("all objects", str(len(all_frames)), cell(overall), cell(pca_overall))
+    table.add_row("(random frames)", "", f"{RANDOM_MEDIAN_DEG:.1f}", f"{RANDOM_MEDIAN_DEG:.1f}")
+    console = Console(width=max(100, Console().width))
+    console.print(table)
+    if redraw:
+        spreads = [r["spread_deg"] for r in redraw]
+        console.print(f"one view, {args.draws} random draws of {n} points: median angle between draws "
+                      f"{np.median(spreads):.1f}° (per view: {', '.join(f'{s:.1f}' for s in spreads)})")
+    near = sum(e <= 10.0 for e in axis_errors)
+    console.print(f"the mug's axis from the view's normals: within 10° in {near} of {len(axis_errors)} views "
+                  f"(errors {', '.join(f'{e:.0f}' for e in sorted(axis_errors))}°)")
+    machine = {"cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+               "torch": torch.__version__}
+    if args.out:
+        result: dict[str, Any] = {"settings": {**vars(args), "bench": bench_argv}, "machine": machine,
+                                  "per_object": rows, "all_objects_deg": overall, "pca_all_objects_deg": pca_overall,
+                                  "random_frames_median_deg": RANDOM_MEDIAN_DEG,
+                                  "redraw": redraw, "views": views}
+        atomic_write_text(args.out, json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
