@@ -36,16 +36,28 @@ from semcorr.paths import atomic_write_text
 RANDOM_MEDIAN_DEG = 132.35
 
 
+def _angles_deg(z1: np.ndarray, z2: np.ndarray) -> np.ndarray:
+    """Rotation angles (deg) between frames (…, 3, 3), rows the axes (:func:`semcorr.geometry.rotation_error_deg`)."""
+    import torch
+
+    from semcorr.geometry import rotation_error_deg
+
+    return rotation_error_deg(torch.as_tensor(np.asarray(z1, np.float64)), torch.as_tensor(np.asarray(z2, np.float64))).numpy()
+
+
 def angle_deg(z1: np.ndarray, z2: np.ndarray) -> float:
     """Rotation angle (deg) between two frames (3, 3), rows the axes."""
-    R = z1.T @ z2
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+    return float(_angles_deg(z1, z2))
 
 
 def median_pairwise_deg(frames: list[np.ndarray]) -> float | None:
     """Median angle between every two of ``frames`` (None for fewer than 2)."""
-    angles = [angle_deg(a, b) for a, b in combinations(frames, 2)]
-    return float(np.median(angles)) if angles else None
+    pairs = list(combinations(range(len(frames)), 2))
+    if not pairs:
+        return None
+    z = np.stack(frames)
+    i, j = (np.array(k) for k in zip(*pairs))
+    return float(np.median(_angles_deg(z[i], z[j])))
 
 
 def body_frame(module, points_a: np.ndarray, points_b: np.ndarray, up: np.ndarray,

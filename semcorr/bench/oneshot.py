@@ -148,7 +148,7 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
     if meta["task"] == "rack":
         out = {"handle_view_deg": handle_view_deg(mug, np.asarray(meta["T_world_from_a"], float),
                                                   np.asarray(meta["T_world_from_camera"], float))}
-        if T_goal_from_observed is not None and "T_world_from_a_goal" in meta:
+        if T_goal_from_observed is not None:
             out.update(rack_pose_error_axes(mug, scene_goal_world(scene_or_demo, T_goal_from_observed),
                                             np.asarray(meta["T_world_from_a_goal"], float)))
         return out
