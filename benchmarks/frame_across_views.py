@@ -1,8 +1,12 @@
 """Does an equivariant model's per-object frame stay on the object when the view changes? For a trained
 ``semcorr_vn`` checkpoint (one invariant frame per object) and a bench run's test scenes, the frame of the
 manipulator A in every scene, read in A's own body frame (the simulator knows A's pose), compared across the
-scenes of the same object and across new draws of one view's points, beside two references from the points
-alone (their PCA frame; whether the view's normals find a mug's axis): prints a table and writes JSON to --out.
+scenes of the same object and across new draws of one view's points, beside frames from the points alone
+(their PCA frame; the frame of :func:`semcorr.perception.revolution.revolution_frame`: a mug's axis of
+revolution, its sign and its handle), each view's errors of the latter against the mug's true axes, and
+whether the view's normals alone find the axis: prints a table and writes JSON to --out.
+
+    python benchmarks/frame_across_views.py --out FILE.json -- mug-rack --setting arbitrary --max-points 256
 
     python benchmarks/frame_across_views.py --ckpt RUN/runs/semcorr-vn-whole/shots1/seed0/model.ckpt \\
         --out FILE.json -- mug-rack --setting arbitrary --test-objects training --max-points 256
@@ -12,7 +16,7 @@ objects and views; ``--out`` is not needed). A frame that ignored the view would
 frame in every scene of one object (0°); the redraw rows say how much of the spread a new draw of the same
 view's points gives alone. The model sees what the bench's prediction gives it: A's and B's whole observed
 clouds, at most ``--max-points`` evenly spaced points each (the bench's flag), or ``--draws`` random subsets
-of that many for the redraw rows.
+of that many for the redraw rows. Without ``--ckpt`` only the frames from the points are measured.
 """
 
 from __future__ import annotations
@@ -100,12 +104,48 @@ def normals_axis_error_deg(points: np.ndarray, R_camera_from_body: np.ndarray, k
     return float(np.degrees(np.arccos(min(1.0, abs(float(axis_body[2]))))))
 
 
+def revolution_errors(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16) -> dict[str, Any]:
+    """The revolution frame of a mug's view ``points`` (N, 3, camera frame) in the mug's body frame (rows the
+    axes), and its errors against the body's axes: the axis's line (deg, 0–90), whether its sign is right
+    (body +z, bottom to rim), the handle's direction about the axis (deg, signed, from body +x), and the cues
+    the view gave (handle in view, sign from the far wall or the bottom)."""
+    import torch
+
+    from semcorr.geometry import local_normals
+    from semcorr.perception.revolution import revolution_frame
+
+    p = torch.as_tensor(points, dtype=torch.float64)[None]
+    frame, _, info = revolution_frame(p, local_normals(p, k, len(points)))
+    z = frame[0].numpy() @ R_camera_from_body
+    return {"frame_in_body": z,
+            "axis_error_deg": float(np.degrees(np.arccos(min(1.0, abs(float(z[2, 2])))))),
+            "sign_right": bool(z[2, 2] > 0),
+            "handle_error_deg": float(np.degrees(np.arctan2(z[0, 1], z[0, 0]))),
+            "handle_in_view": bool(info["handle"][0]), "far_side": bool(info["far_side"][0]),
+            "bottom": bool(info["bottom"][0])}
+
+
+def revolution_summary(errors: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts over views of :func:`revolution_errors`: axis within 10°, sign right, with a sign cue, handle in
+    view and within 15°, the whole frame within 15° of the body's axes."""
+    axis = np.array([e["axis_error_deg"] for e in errors])
+    frame = [angle_deg(e["frame_in_body"], np.eye(3)) for e in errors]
+    return {"views": len(errors), "axis_within_10": int((axis <= 10).sum()),
+            "axis_median_deg": float(np.median(axis)) if len(axis) else float("nan"),
+            "sign_right": sum(e["sign_right"] for e in errors),
+            "signed": sum(e["far_side"] or e["bottom"] for e in errors),
+            "handle_in_view": sum(e["handle_in_view"] for e in errors),
+            "handle_within_15": sum(abs(e["handle_error_deg"]) <= 15 for e in errors),
+            "frame_within_15": sum(f <= 15 for f in frame), "frame_error_deg": [round(f, 1) for f in frame]}
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     bench_argv = argv[argv.index("--") + 1:] if "--" in argv else []
     own = argv[: argv.index("--")] if "--" in argv else argv
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--ckpt", required=True, help="a semcorr_vn checkpoint with invariant_frame object")
+    parser.add_argument("--ckpt", default=None,
+                        help="a semcorr_vn checkpoint with invariant_frame object (without: the point frames only)")
     parser.add_argument("--draws", type=int, default=8, help="random subsets per view for the redraw rows")
     parser.add_argument("--redraw-views", type=int, default=5, help="views (the first test pairs) with redraw rows")
     parser.add_argument("--seed", type=int, default=0)
@@ -125,10 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     from semcorr_plugins.models.vn_layers import VNObjectFrameInvariant
 
     torch.manual_seed(args.seed)
-    module = load_checkpoint(Path(args.ckpt)).eval()
-    invariant = getattr(getattr(module.model, "embed_a", None), "invariant", None)
-    if not isinstance(invariant, VNObjectFrameInvariant):
-        parser.error(f"{args.ckpt}: not a semcorr_vn model with one invariant frame per object")
+    module = None
+    if args.ckpt is not None:
+        module = load_checkpoint(Path(args.ckpt)).eval()
+        invariant = getattr(getattr(module.model, "embed_a", None), "invariant", None)
+        if not isinstance(invariant, VNObjectFrameInvariant):
+            parser.error(f"{args.ckpt}: not a semcorr_vn model with one invariant frame per object")
     task, flags = bench_argv[0], bench_argv[1:]
     cfg, _ = parse(task, [*flags, "--out", os.devnull] if "--out" not in flags else flags)
     ws = Workspace(cfg, Path(os.devnull))
@@ -137,21 +179,29 @@ def main(argv: list[str] | None = None) -> int:
 
     per_object: dict[str, list[np.ndarray]] = {}
     per_object_pca: dict[str, list[np.ndarray]] = {}
-    views, redraw, axis_errors = [], [], []
+    per_object_rev: dict[str, list[np.ndarray]] = {}
+    views, redraw, axis_errors, rev = [], [], [], []
     for k, j in enumerate(cfg.test_indices()):
         scene = ws.scene(j)
         full_a, full_b = ws.full_clouds(j)
         T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
         R_cb = (np.linalg.inv(T_wc) @ np.asarray(scene.meta["T_world_from_a"], float))[:3, :3]
         a, b = spread_subset(full_a, n).points, spread_subset(full_b, n).points
-        z = body_frame(module, a, b, ws.up(j), R_cb)
         name = ws.test_pool[j][0].name
-        per_object.setdefault(name, []).append(z)
+        view: dict[str, Any] = {"scene": scene.name, "object": name}
+        if module is not None:
+            z = body_frame(module, a, b, ws.up(j), R_cb)
+            per_object.setdefault(name, []).append(z)
+            view["frame_in_body"] = z.round(4).tolist()
         per_object_pca.setdefault(name, []).append(pca_frame(a) @ R_cb)
+        rev.append(revolution_errors(a, R_cb))
+        per_object_rev.setdefault(name, []).append(rev[-1]["frame_in_body"])
         axis_errors.append(normals_axis_error_deg(a, R_cb))
-        views.append({"scene": scene.name, "object": name, "frame_in_body": z.round(4).tolist(),
-                      "normals_axis_error_deg": round(axis_errors[-1], 1)})
-        if k < args.redraw_views:
+        views.append({**view, "normals_axis_error_deg": round(axis_errors[-1], 1),
+                      "revolution": {key: (np.round(v, 4).tolist() if isinstance(v, np.ndarray) else
+                                           round(v, 1) if isinstance(v, float) else v)
+                                     for key, v in rev[-1].items()}})
+        if module is not None and k < args.redraw_views:
             frames = []
             for _ in range(args.draws):
                 ia = rng.choice(len(full_a), size=min(n, len(full_a)), replace=False)
@@ -159,26 +209,32 @@ def main(argv: list[str] | None = None) -> int:
                 frames.append(body_frame(module, full_a.points[ia], full_b.points[ib], ws.up(j), R_cb))
             redraw.append({"scene": scene.name, "object": name, "spread_deg": median_pairwise_deg(frames)})
 
-    rows = [{"object": name, "views": len(frames), "spread_deg": median_pairwise_deg(frames),
-             "pca_spread_deg": median_pairwise_deg(per_object_pca[name])} for name, frames in per_object.items()]
+    rows = [{"object": name, "views": len(frames),
+             "spread_deg": median_pairwise_deg(per_object[name]) if name in per_object else None,
+             "pca_spread_deg": median_pairwise_deg(frames),
+             "revolution_spread_deg": median_pairwise_deg(per_object_rev[name])}
+            for name, frames in per_object_pca.items()]
     all_frames = [z for frames in per_object.values() for z in frames]
     pca_overall = median_pairwise_deg([z for frames in per_object_pca.values() for z in frames])
+    rev_overall = median_pairwise_deg([z for frames in per_object_rev.values() for z in frames])
 
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"A's frame in its body frame across views ({args.ckpt})")
-    for col in ("object", "views", "median angle between views (°)", "the points' PCA frame (°)"):
+    table = Table(title=f"A's frame in its body frame across views ({args.ckpt or 'no model'})")
+    for col in ("object", "views", "the model's frame: median angle between views (°)", "the points' PCA frame (°)",
+                "the revolution frame (°)"):
         table.add_column(col, justify="right")
 
     def cell(v: float | None) -> str:
         return "–" if v is None else f"{v:.1f}"
 
     for r in rows:
-        table.add_row(r["object"], str(r["views"]), cell(r["spread_deg"]), cell(r["pca_spread_deg"]))
+        table.add_row(r["object"], str(r["views"]), cell(r["spread_deg"]), cell(r["pca_spread_deg"]),
+                      cell(r["revolution_spread_deg"]))
     overall = median_pairwise_deg(all_frames)
-    table.add_row("all objects", str(len(all_frames)), cell(overall), cell(pca_overall))
-    table.add_row("(random frames)", "", f"{RANDOM_MEDIAN_DEG:.1f}", f"{RANDOM_MEDIAN_DEG:.1f}")
+    table.add_row("all objects", str(len(views)), cell(overall), cell(pca_overall), cell(rev_overall))
+    table.add_row("(random frames)", "", *[f"{RANDOM_MEDIAN_DEG:.1f}"] * 3)
     console = Console(width=max(100, Console().width))
     console.print(table)
     if redraw:
@@ -188,11 +244,18 @@ def main(argv: list[str] | None = None) -> int:
     near = sum(e <= 10.0 for e in axis_errors)
     console.print(f"the mug's axis from the view's normals: within 10° in {near} of {len(axis_errors)} views "
                   f"(errors {', '.join(f'{e:.0f}' for e in sorted(axis_errors))}°)")
+    summary = revolution_summary(rev)
+    console.print(f"the revolution frame: axis within 10° in {summary['axis_within_10']} of {len(rev)} views "
+                  f"(median {summary['axis_median_deg']:.1f}°); sign right in {summary['sign_right']} "
+                  f"({summary['signed']} with a cue in view); handle in view in {summary['handle_in_view']}, "
+                  f"its direction within 15° in {summary['handle_within_15']}; the whole frame within 15° of "
+                  f"the body's in {summary['frame_within_15']}")
     machine = {"cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                "torch": torch.__version__}
     if args.out:
         result: dict[str, Any] = {"settings": {**vars(args), "bench": bench_argv}, "machine": machine,
                                   "per_object": rows, "all_objects_deg": overall, "pca_all_objects_deg": pca_overall,
+                                  "revolution_all_objects_deg": rev_overall, "revolution": summary,
                                   "random_frames_median_deg": RANDOM_MEDIAN_DEG,
                                   "redraw": redraw, "views": views}
         atomic_write_text(args.out, json.dumps(result, indent=2))

@@ -81,6 +81,20 @@ def test_the_reference_frames_follow_the_points():
     assert script.normals_axis_error_deg(wall @ R.T, np.eye(3)) > 3.0  # the wrong body pose: not found
 
 
+def test_the_revolution_frame_is_read_in_the_body_frame():
+    """A vessel's view in a turned camera: the revolution frame read in the body frame is the body's own axes
+    (the bookkeeping), and its errors say so; read with a wrong body pose they do not."""
+    from vessels import in_camera, vessel_view
+
+    script = _script()
+    pts, R, _ = in_camera(vessel_view(np.array([0.5, 0.4, 0.7])), 5)
+    errors = script.revolution_errors(pts, R)
+    assert errors["axis_error_deg"] < 4.0 and errors["sign_right"] and abs(errors["handle_error_deg"]) < 12.0
+    assert errors["handle_in_view"] and errors["far_side"]
+    summary = script.revolution_summary([errors, script.revolution_errors(pts, np.eye(3))])
+    assert summary["views"] == 2 and summary["frame_within_15"] == 1 and summary["sign_right"] >= 1
+
+
 def test_arguments_are_checked(tmp_path):
     script = _script()
     with pytest.raises(SystemExit) as err:
@@ -122,7 +136,17 @@ def test_runs_on_a_bench_scene_set_and_writes_json(tmp_path, capsys):
     z = np.array(report["views"][0]["frame_in_body"])
     np.testing.assert_allclose(z @ z.T, np.eye(3), atol=1e-3)
     assert all(0.0 <= v["normals_axis_error_deg"] <= 90.0 for v in report["views"])
-    assert "median angle between views" in capsys.readouterr().out
+    printed = " ".join(capsys.readouterr().out.split())
+    assert "all objects" in printed and "the revolution frame: axis within 10° in" in printed
+    rev = report["views"][0]["revolution"]
+    np.testing.assert_allclose(np.array(rev["frame_in_body"]) @ np.array(rev["frame_in_body"]).T, np.eye(3), atol=1e-3)
+    assert report["revolution"]["views"] == 2 and 0.0 <= report["revolution_all_objects_deg"] <= 180.0
+    # without a checkpoint: the frames from the points only
+    no_model = tmp_path / "no-model.json"
+    assert _script().main(["--out", str(no_model), *bench]) == 0
+    report = json.loads(no_model.read_text())
+    assert report["all_objects_deg"] is None and report["redraw"] == []
+    assert "frame_in_body" not in report["views"][0] and report["revolution"]["views"] == 2
     point = tmp_path / "point.ckpt"
     save({**SMALL, "invariant_frame": "point"}, point)
     with pytest.raises(SystemExit) as err:

@@ -1,0 +1,106 @@
+"""``semcorr.perception.revolution``: a vessel's axis of revolution, its sign and its handle from one view."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from semcorr.geometry import local_normals
+from semcorr.perception.revolution import axis_of_revolution, revolution_frame
+from vessels import R_OUT, in_camera, vessel_view
+
+def _fit_frame(points: np.ndarray):
+    p = torch.as_tensor(points, dtype=torch.float64)[None]
+    return revolution_frame(p, local_normals(p, 16, len(points)))
+
+
+def _line_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(min(1.0, abs(float(a @ b) / np.linalg.norm(a) / np.linalg.norm(b))))))
+
+
+@pytest.mark.parametrize("elevation", [-60.0, -20.0, 0.0, 20.0, 60.0, 85.0])
+def test_the_axis_is_found_from_any_side(elevation):
+    """The axis from the normal lines: within 3° from below, from the side (a half cylinder and the handle) and
+    from above (the inside through the opening); the fitted point on the axis, the body's radius."""
+    e = np.radians(elevation)
+    pts, R, t = in_camera(vessel_view(np.array([np.cos(e) * np.cos(0.7), np.cos(e) * np.sin(0.7), np.sin(e)])), 1)
+    p = torch.as_tensor(pts)[None]
+    fit = axis_of_revolution(p, local_normals(p, 16, len(pts)))
+    assert _line_deg(fit.direction[0].numpy(), R[:, 2]) < 3.0
+    # the fitted point lies on the true axis (the camera-frame line through t along R z)
+    off = fit.point[0].numpy() - t
+    assert np.linalg.norm(off - (off @ R[:, 2]) * R[:, 2]) < 0.004
+    body = fit.radius[0][fit.weight[0] > 0.5].median()
+    assert abs(float(body) - R_OUT) < 0.006
+
+
+def test_the_fit_turns_and_moves_with_the_points():
+    """Rotation- and translation-equivariant up to the axis's sign, to the finest search's spacing."""
+    pts = vessel_view(np.array([0.6, 0.3, 0.5]))
+    p = torch.as_tensor(pts)[None]
+    nrm = local_normals(p, 16, len(pts))
+    fit = axis_of_revolution(p, nrm)
+    for seed in range(3):
+        R = torch.as_tensor(Rotation.random(random_state=10 + seed).as_matrix())
+        t = torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64)
+        moved = axis_of_revolution(p @ R.T + t, nrm @ R.T)
+        assert _line_deg(moved.direction[0].numpy(), (R @ fit.direction[0]).numpy()) < 0.05
+        off = (moved.point[0] - (R @ fit.point[0] + t)).numpy()
+        d = moved.direction[0].numpy()
+        assert np.linalg.norm(off - (off @ d) * d) < 1e-4  # the same line
+        torch.testing.assert_close(moved.weight, fit.weight, atol=1e-3, rtol=0)
+
+
+def test_the_handle_stops_counting():
+    """The handle's points, whose normal lines meet the handle's own axis, get small weights."""
+    pts = vessel_view(np.array([1.0, 0.0, 0.3]))
+    p = torch.as_tensor(pts)[None]
+    fit = axis_of_revolution(p, local_normals(p, 16, len(pts)))
+    on_handle = torch.as_tensor(pts[:, 0] > R_OUT + 0.01)
+    assert on_handle.sum() > 10
+    assert fit.weight[0][on_handle].median() < 0.3 < fit.weight[0][~on_handle].median()
+
+
+@pytest.mark.parametrize("view,cue", [((0.5, 0.4, 0.7), "far_side"), ((0.6, 0.2, -0.6), "bottom")])
+def test_the_frame_points_to_the_opening_and_the_handle(view, cue):
+    """Seen from above (the far wall inside) or from below (the bottom): z from the bottom to the opening, x
+    towards the handle, in whatever pose the camera sees the vessel."""
+    pts, R, _ = in_camera(vessel_view(np.array(view)), 2)
+    frame, origin, info = _fit_frame(pts)
+    in_body = frame[0].numpy() @ R  # rows: the frame's axes in the body frame
+    assert bool(info[cue][0]) and bool(info["signed"][0]) and bool(info["handle"][0])
+    assert in_body[2, 2] > np.cos(np.radians(4.0))
+    assert in_body[0, 0] > np.cos(np.radians(12.0))
+    np.testing.assert_allclose(frame[0].numpy() @ frame[0].numpy().T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(frame[0].numpy()) == pytest.approx(1.0)
+    assert abs(float(info["radius"][0]) - R_OUT) < 0.006
+
+
+def test_missing_cues_are_reported_and_a_hidden_handle_is_behind_the_body():
+    """From the side with the handle out of view (behind the body: the camera looks from -x): no sign cue
+    and no handle, and the frame says so; x points away from the wall in view, where a hidden handle is."""
+    pts, R, _ = in_camera(vessel_view(np.array([-1.0, 0.0, 0.0]), handle=False), 3)
+    frame, _, info = _fit_frame(pts)
+    assert not bool(info["handle"][0]) and not bool(info["signed"][0])
+    assert not bool(info["far_side"][0]) and not bool(info["bottom"][0])
+    in_body = frame[0].numpy() @ R
+    assert in_body[0, 0] > np.cos(np.radians(10.0))
+
+
+def test_degenerate_and_bad_input():
+    g = torch.Generator().manual_seed(0)
+    plane = torch.cat([torch.rand(1, 50, 2, generator=g, dtype=torch.float64),
+                       torch.zeros(1, 50, 1, dtype=torch.float64)], -1)
+    normals = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(1, 50, 3)
+    fit = axis_of_revolution(plane, normals)
+    assert torch.isfinite(fit.direction).all() and torch.isfinite(fit.point).all()
+    frame, origin, _ = revolution_frame(plane, normals)
+    assert torch.isfinite(frame).all() and torch.isfinite(origin).all()
+    same = torch.zeros(1, 10, 3, dtype=torch.float64)
+    assert torch.isfinite(axis_of_revolution(same, normals[:, :10]).direction).all()
+    with pytest.raises(ValueError, match="must both be"):
+        axis_of_revolution(plane, normals[:, :10])
+    with pytest.raises(ValueError, match="at least 6 points"):
+        axis_of_revolution(plane[:, :4], normals[:, :4])
