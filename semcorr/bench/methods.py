@@ -54,6 +54,8 @@ METHODS: dict[str, Method] = {
                                                     "regions"),
     "semcorr-vn-whole": Method("semcorr_vn", False, "Equivariant model (Vector Neurons), geometry only, on the whole "
                                                     "objects", whole_objects=True),
+    "semcorr-rev-whole": Method("semcorr_rev", False, "Our model, geometry only, on the whole objects, A turned into "
+                                                      "its revolution frame", whole_objects=True),
 }
 
 
@@ -95,6 +97,8 @@ class Profile:
         #: the plugin's defaults are its CPU profile (docs/equivariant-model.md); the invariant frame named, so the
         #: checkpoints of the per-point frames (the first version) are not reused
         "semcorr_vn": {"invariant_frame": "object"},
+        #: the inner model: semcorr's CPU profile
+        "semcorr_rev": {"inner": "semcorr", "inner_kwargs": {"emb_dim": 128, "ff_dim": 256}},
     })
 
     def model_backbone(self) -> tuple[str, dict]:
@@ -120,5 +124,7 @@ PROFILES: dict[str, Profile] = {
         model_kwargs={"semcorr": {"emb_dim": 32, "ff_dim": 64},
                       "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64},
                       "semcorr_vn": {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 8, "edge_pool": 64, "ff_dim": 32,
-                                     "residual_channels": 4}}),
+                                     "residual_channels": 4},
+                      "semcorr_rev": {"inner": "semcorr", "inner_kwargs": {"emb_dim": 32, "ff_dim": 64},
+                                      "levels": 4}}),
 }
