@@ -6,12 +6,12 @@ moves each surface point along the surface, so its velocity ``d × (p − a)`` i
 
     d · (p × n) + c · n = 0,
 
-so the axis is a weighted least-squares problem in six numbers with ``|d| = 1`` (a 3 × 3 eigenproblem once
-``c`` is eliminated), solved again with robust weights so that points of other shapes (a handle) stop
-counting. Unlike the direction the normals are most nearly perpendicular to, it uses where the normals are,
-not only where they point: a narrow arc of a wall, or the rim and a bottom in view, still fix the axis when
-the view spans some height. The fit is rotation- and translation-equivariant; the axis's sign is not fixed
-by it (see :func:`revolution_frame`).
+so for each direction ``d`` the offset ``c ⟂ d`` is a small least-squares problem, scored with a robust loss
+so that points of other shapes (a handle) stop counting, and the direction is searched (a half-sphere grid,
+then finer cones). Unlike the direction the normals are most nearly perpendicular to, it uses where the
+normals are, not only where they point: a narrow arc of a wall, or the rim and a bottom in view, still fix
+the axis when the view spans some height. The fit is translation-equivariant and rotation-equivariant to the
+search's finest step; the axis's sign is not fixed by it (see :func:`revolution_frame`).
 """
 
 from __future__ import annotations
