@@ -51,7 +51,6 @@ def _sphere_directions(count: int, dtype, device) -> torch.Tensor:
 
 def _cone_directions(centre: torch.Tensor, radius_rad: float, count: int) -> torch.Tensor:
     """(B, count + 1, 3): ``centre`` (B, 3) and ``count`` directions spread within ``radius_rad`` of it."""
-    B = centre.shape[0]
     i = torch.arange(count, dtype=centre.dtype, device=centre.device) + 0.5
     rho = radius_rad * (i / count).sqrt()
     phi = i * torch.pi * (3.0 - 5.0 ** 0.5)
@@ -59,7 +58,7 @@ def _cone_directions(centre: torch.Tensor, radius_rad: float, count: int) -> tor
     v = torch.cross(centre, u, dim=-1)
     off = rho.tan()[None, :, None] * (phi.cos()[None, :, None] * u[:, None] + phi.sin()[None, :, None] * v[:, None])
     dirs = torch.nn.functional.normalize(centre[:, None] + off, dim=-1)
-    return torch.cat([centre[:, None], dirs], 1).expand(B, count + 1, 3)
+    return torch.cat([centre[:, None], dirs], 1)
 
 
 def _perpendicular(d: torch.Tensor) -> torch.Tensor:
