@@ -91,34 +91,47 @@ def pca_frame(points: np.ndarray) -> np.ndarray:
     return np.stack([V[0], V[1], np.cross(V[0], V[1])])
 
 
-def normals_axis_error_deg(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16) -> float:
-    """Angle (deg, 0–90) between a mug's axis of revolution (body +z) and the direction its surface normals
-    are most nearly perpendicular to (the least eigenvector of their second moment; a cylinder's wall normals
-    are all perpendicular to its axis): whether a view's normals find the axis. ``points`` (N, 3), camera frame."""
+def view_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """(N, 3) surface normals of one view's points (N, 3) (:func:`semcorr.geometry.local_normals`, k neighbours)."""
     import torch
 
     from semcorr.geometry import local_normals
 
-    n = local_normals(torch.as_tensor(points, dtype=torch.float64)[None], k, len(points))[0].numpy()
-    axis_body = R_camera_from_body.T @ np.linalg.eigh(n.T @ n)[1][:, 0]
-    return float(np.degrees(np.arccos(min(1.0, abs(float(axis_body[2]))))))
+    return local_normals(torch.as_tensor(points, dtype=torch.float64)[None], k, len(points))[0].numpy()
 
 
-def revolution_errors(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16) -> dict[str, Any]:
+def _from_body_z_deg(direction_body: np.ndarray) -> float:
+    """Angle (deg, 0–90) between the line along a unit ``direction_body`` (3,) and the body's +z axis."""
+    return float(np.degrees(np.arccos(min(1.0, abs(float(direction_body[2]))))))
+
+
+def normals_axis_error_deg(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16,
+                           normals: np.ndarray | None = None) -> float:
+    """Angle (deg, 0–90) between a mug's axis of revolution (body +z) and the direction its surface normals
+    are most nearly perpendicular to (the least eigenvector of their second moment; a cylinder's wall normals
+    are all perpendicular to its axis): whether a view's normals find the axis. ``points`` (N, 3), camera frame;
+    ``normals``: theirs, if already computed (else :func:`view_normals`)."""
+    n = view_normals(points, k) if normals is None else normals
+    return _from_body_z_deg(R_camera_from_body.T @ np.linalg.eigh(n.T @ n)[1][:, 0])
+
+
+def revolution_errors(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16,
+                      normals: np.ndarray | None = None) -> dict[str, Any]:
     """The revolution frame of a mug's view ``points`` (N, 3, camera frame) in the mug's body frame (rows the
     axes), and its errors against the body's axes: the axis's line (deg, 0–90), whether its sign is right
     (body +z, bottom to rim), the handle's direction about the axis (deg, signed, from body +x), and the cues
-    the view gave (handle in view, sign from the far wall or the bottom)."""
+    the view gave (handle in view, sign from the far wall or the bottom). ``normals``: as for
+    :func:`normals_axis_error_deg`."""
     import torch
 
-    from semcorr.geometry import local_normals
     from semcorr.perception.revolution import revolution_frame
 
-    p = torch.as_tensor(points, dtype=torch.float64)[None]
-    frame, _, info = revolution_frame(p, local_normals(p, k, len(points)))
+    n = view_normals(points, k) if normals is None else normals
+    frame, _, info = revolution_frame(torch.as_tensor(points, dtype=torch.float64)[None],
+                                      torch.as_tensor(n, dtype=torch.float64)[None])
     z = frame[0].numpy() @ R_camera_from_body
     return {"frame_in_body": z,
-            "axis_error_deg": float(np.degrees(np.arccos(min(1.0, abs(float(z[2, 2])))))),
+            "axis_error_deg": _from_body_z_deg(z[2]),
             "sign_right": bool(z[2, 2] > 0),
             "handle_error_deg": float(np.degrees(np.arctan2(z[0, 1], z[0, 0]))),
             "handle_in_view": bool(info["handle"][0]), "far_side": bool(info["far_side"][0]),
@@ -194,9 +207,10 @@ def main(argv: list[str] | None = None) -> int:
             per_object.setdefault(name, []).append(z)
             view["frame_in_body"] = z.round(4).tolist()
         per_object_pca.setdefault(name, []).append(pca_frame(a) @ R_cb)
-        rev.append(revolution_errors(a, R_cb))
+        normals_a = view_normals(a)  # one computation for both point-only measures
+        rev.append(revolution_errors(a, R_cb, normals=normals_a))
         per_object_rev.setdefault(name, []).append(rev[-1]["frame_in_body"])
-        axis_errors.append(normals_axis_error_deg(a, R_cb))
+        axis_errors.append(normals_axis_error_deg(a, R_cb, normals=normals_a))
         views.append({**view, "normals_axis_error_deg": round(axis_errors[-1], 1),
                       "revolution": {key: (np.round(v, 4).tolist() if isinstance(v, np.ndarray) else
                                            round(v, 1) if isinstance(v, float) else v)
