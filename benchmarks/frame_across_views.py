@@ -4,7 +4,9 @@ manipulator A in every scene, read in A's own body frame (the simulator knows A'
 scenes of the same object and across new draws of one view's points, beside frames from the points alone
 (their PCA frame; the frame of :func:`semcorr.perception.revolution.revolution_frame`: a mug's axis of
 revolution, its sign and its handle), each view's errors of the latter against the mug's true axes, and
-whether the view's normals alone find the axis: prints a table and writes JSON to --out.
+whether the view's normals alone find the axis, and how far the revolution frame's origin and the centroid of
+the points in view move on the object from view to view (and how far the training's fast frame search lands
+from the exact one): prints a table and writes JSON to --out.
 
     python benchmarks/frame_across_views.py --out FILE.json -- mug-rack --setting arbitrary --max-points 256
 
@@ -116,26 +118,45 @@ def normals_axis_error_deg(points: np.ndarray, R_camera_from_body: np.ndarray, k
 
 
 def revolution_errors(points: np.ndarray, R_camera_from_body: np.ndarray, k: int = 16,
-                      normals: np.ndarray | None = None) -> dict[str, Any]:
+                      normals: np.ndarray | None = None, t_camera_from_body: np.ndarray | None = None
+                      ) -> dict[str, Any]:
     """The revolution frame of a mug's view ``points`` (N, 3, camera frame) in the mug's body frame (rows the
     axes), and its errors against the body's axes: the axis's line (deg, 0–90), whether its sign is right
     (body +z, bottom to rim), the handle's direction about the axis (deg, signed, from body +x), and the cues
     the view gave (handle in view, sign from the far wall or the bottom). ``normals``: as for
-    :func:`normals_axis_error_deg`."""
+    :func:`normals_axis_error_deg`. With ``t_camera_from_body`` also the frame's origin and the centroid of the
+    points, in the body frame (mm)."""
     import torch
 
     from semcorr.perception.revolution import revolution_frame
+    from semcorr_plugins.models.revolution import FAST_SEARCH
 
     n = view_normals(points, k) if normals is None else normals
-    frame, _, info = revolution_frame(torch.as_tensor(points, dtype=torch.float64)[None],
-                                      torch.as_tensor(n, dtype=torch.float64)[None])
+    p, nt = torch.as_tensor(points, dtype=torch.float64)[None], torch.as_tensor(n, dtype=torch.float64)[None]
+    frame, origin, info = revolution_frame(p, nt)
+    fast_frame, fast_origin, _ = revolution_frame(p, nt, **FAST_SEARCH)
     z = frame[0].numpy() @ R_camera_from_body
-    return {"frame_in_body": z,
+    where = {}
+    if t_camera_from_body is not None:
+        def body_mm(x: np.ndarray) -> np.ndarray:
+            return 1000.0 * R_camera_from_body.T @ (x - t_camera_from_body)
+
+        where = {"origin_in_body_mm": body_mm(origin[0].numpy()), "centroid_in_body_mm": body_mm(points.mean(0))}
+    return {**where, "frame_in_body": z, "fast_search_deg": angle_deg(fast_frame[0].numpy(), frame[0].numpy()),
+            "fast_search_mm": 1000.0 * float(np.linalg.norm(fast_origin[0].numpy() - origin[0].numpy())),
             "axis_error_deg": _from_body_z_deg(z[2]),
             "sign_right": bool(z[2, 2] > 0),
             "handle_error_deg": float(np.degrees(np.arctan2(z[0, 1], z[0, 0]))),
             "handle_in_view": bool(info["handle"][0]), "far_side": bool(info["far_side"][0]),
             "bottom": bool(info["bottom"][0])}
+
+
+def median_pairwise_mm(positions: list[np.ndarray]) -> float | None:
+    """Median distance between every two of ``positions`` (3,) (None for fewer than 2)."""
+    pairs = list(combinations(range(len(positions)), 2))
+    if not pairs:
+        return None
+    return float(np.median([np.linalg.norm(positions[i] - positions[j]) for i, j in pairs]))
 
 
 def revolution_summary(errors: list[dict[str, Any]]) -> dict[str, Any]:
@@ -149,7 +170,9 @@ def revolution_summary(errors: list[dict[str, Any]]) -> dict[str, Any]:
             "signed": sum(e["far_side"] or e["bottom"] for e in errors),
             "handle_in_view": sum(e["handle_in_view"] for e in errors),
             "handle_within_15": sum(abs(e["handle_error_deg"]) <= 15 for e in errors),
-            "frame_within_15": sum(f <= 15 for f in frame), "frame_error_deg": [round(f, 1) for f in frame]}
+            "frame_within_15": sum(f <= 15 for f in frame), "frame_error_deg": [round(f, 1) for f in frame],
+            "fast_search_max_deg": max((e["fast_search_deg"] for e in errors), default=float("nan")),
+            "fast_search_max_mm": max((e["fast_search_mm"] for e in errors), default=float("nan"))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         scene = ws.scene(j)
         full_a, full_b = ws.full_clouds(j)
         T_wc = np.asarray(scene.meta["T_world_from_camera"], float)
-        R_cb = (np.linalg.inv(T_wc) @ np.asarray(scene.meta["T_world_from_a"], float))[:3, :3]
+        T_cb = np.linalg.inv(T_wc) @ np.asarray(scene.meta["T_world_from_a"], float)
+        R_cb, t_cb = T_cb[:3, :3], T_cb[:3, 3]
         a, b = spread_subset(full_a, n).points, spread_subset(full_b, n).points
         name = ws.test_pool[j][0].name
         view: dict[str, Any] = {"scene": scene.name, "object": name}
@@ -208,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
             view["frame_in_body"] = z.round(4).tolist()
         per_object_pca.setdefault(name, []).append(pca_frame(a) @ R_cb)
         normals_a = view_normals(a)  # one computation for both point-only measures
-        rev.append(revolution_errors(a, R_cb, normals=normals_a))
+        rev.append(revolution_errors(a, R_cb, normals=normals_a, t_camera_from_body=t_cb))
         per_object_rev.setdefault(name, []).append(rev[-1]["frame_in_body"])
         axis_errors.append(normals_axis_error_deg(a, R_cb, normals=normals_a))
         views.append({**view, "normals_axis_error_deg": round(axis_errors[-1], 1),
@@ -226,7 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = [{"object": name, "views": len(frames),
              "spread_deg": median_pairwise_deg(per_object[name]) if name in per_object else None,
              "pca_spread_deg": median_pairwise_deg(frames),
-             "revolution_spread_deg": median_pairwise_deg(per_object_rev[name])}
+             "revolution_spread_deg": median_pairwise_deg(per_object_rev[name]),
+             **{f"{what}_spread_mm": median_pairwise_mm([e[f"{what}_in_body_mm"] for e, v in zip(rev, views)
+                                                         if v["object"] == name]) for what in ("origin", "centroid")}}
             for name, frames in per_object_pca.items()]
     all_frames = [z for frames in per_object.values() for z in frames]
     pca_overall = median_pairwise_deg([z for frames in per_object_pca.values() for z in frames])
@@ -237,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
 
     table = Table(title=f"A's frame in its body frame across views ({args.ckpt or 'no model'})")
     for col in ("object", "views", "the model's frame: median angle between views (°)", "the points' PCA frame (°)",
-                "the revolution frame (°)"):
+                "the revolution frame (°)", "its origin (mm)", "the points' centroid (mm)"):
         table.add_column(col, justify="right")
 
     def cell(v: float | None) -> str:
@@ -245,10 +271,10 @@ def main(argv: list[str] | None = None) -> int:
 
     for r in rows:
         table.add_row(r["object"], str(r["views"]), cell(r["spread_deg"]), cell(r["pca_spread_deg"]),
-                      cell(r["revolution_spread_deg"]))
+                      cell(r["revolution_spread_deg"]), cell(r["origin_spread_mm"]), cell(r["centroid_spread_mm"]))
     overall = median_pairwise_deg(all_frames)
-    table.add_row("all objects", str(len(views)), cell(overall), cell(pca_overall), cell(rev_overall))
-    table.add_row("(random frames)", "", *[f"{RANDOM_MEDIAN_DEG:.1f}"] * 3)
+    table.add_row("all objects", str(len(views)), cell(overall), cell(pca_overall), cell(rev_overall), "", "")
+    table.add_row("(random frames)", "", *[f"{RANDOM_MEDIAN_DEG:.1f}"] * 3, "", "")
     console = Console(width=max(100, Console().width))
     console.print(table)
     if redraw:
@@ -263,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"(median {summary['axis_median_deg']:.1f}°); sign right in {summary['sign_right']} "
                   f"({summary['signed']} with a cue in view); handle in view in {summary['handle_in_view']}, "
                   f"its direction within 15° in {summary['handle_within_15']}; the whole frame within 15° of "
-                  f"the body's in {summary['frame_within_15']}")
+                  f"the body's in {summary['frame_within_15']}; the fast search of training (semcorr_rev "
+                  f"train_search='fast') at most {summary['fast_search_max_deg']:.2f}° and "
+                  f"{summary['fast_search_max_mm']:.2f} mm from it")
     machine = {"cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
                "torch": torch.__version__}
     if args.out:

@@ -95,6 +95,24 @@ def test_the_revolution_frame_is_read_in_the_body_frame():
     assert summary["views"] == 2 and summary["frame_within_15"] == 1 and summary["sign_right"] >= 1
 
 
+
+def test_the_frame_origin_is_read_in_the_body_frame():
+    """With the camera's pose of the body, the frame's origin and the centroid in the body frame (mm): the
+    origin on the body's axis at mid-height; the centroid off the axis, towards the side in view."""
+    from vessels import HEIGHT, in_camera, vessel_view
+
+    script = _script()
+    pts, R, t = in_camera(vessel_view(np.array([0.5, 0.4, 0.7])), 5)
+    errors = script.revolution_errors(pts, R, t_camera_from_body=t)
+    origin, centroid = errors["origin_in_body_mm"], errors["centroid_in_body_mm"]
+    assert np.linalg.norm(origin[:2]) < 2.0 and abs(origin[2] - 500.0 * HEIGHT) < 4.0
+    assert np.linalg.norm(centroid[:2]) > 5.0
+    assert "origin_in_body_mm" not in script.revolution_errors(pts, R)
+    assert 0.0 <= errors["fast_search_deg"] < 1.0 and 0.0 <= errors["fast_search_mm"] < 1.0
+    assert script.median_pairwise_mm([origin]) is None
+    assert script.median_pairwise_mm([origin, origin + [3.0, 4.0, 0.0], origin]) == pytest.approx(5.0)
+
+
 def test_arguments_are_checked(tmp_path):
     script = _script()
     with pytest.raises(SystemExit) as err:
@@ -141,6 +159,8 @@ def test_runs_on_a_bench_scene_set_and_writes_json(tmp_path, capsys):
     rev = report["views"][0]["revolution"]
     np.testing.assert_allclose(np.array(rev["frame_in_body"]) @ np.array(rev["frame_in_body"]).T, np.eye(3), atol=1e-3)
     assert report["revolution"]["views"] == 2 and 0.0 <= report["revolution_all_objects_deg"] <= 180.0
+    assert all(r["origin_spread_mm"] is None or r["origin_spread_mm"] >= 0.0 for r in report["per_object"])
+    assert len(rev["origin_in_body_mm"]) == 3 and len(rev["centroid_in_body_mm"]) == 3
     # without a checkpoint: the frames from the points only
     no_model = tmp_path / "no-model.json"
     assert _script().main(["--out", str(no_model), *bench]) == 0

@@ -93,11 +93,12 @@ def test_semcorr_uses_features():
     assert torch.isfinite(out.T_pred).all()
 
 
-def test_semcorr_translation_equivariance():
+@pytest.mark.parametrize("centre_a", [True, False])
+def test_semcorr_translation_equivariance(centre_a):
     """Translating A by t_a and B by t_b gives T' = Tr(t_b) T Tr(-t_a) (paper: the model is
-    translation-equivariant)."""
+    translation-equivariant); with ``centre_a`` off (A's points as given) only B's translations are followed."""
     torch.manual_seed(0)
-    model = create_model("semcorr", feature_dim=4, emb_dim=32, ff_dim=64).double().eval()
+    model = create_model("semcorr", feature_dim=4, emb_dim=32, ff_dim=64, centre_a=centre_a).double().eval()
     for head in (model.residual_a, model.residual_b):  # non-zero residuals so they are tested too
         torch.nn.init.normal_(head[-1].weight, std=0.1)
     g = torch.Generator().manual_seed(2)
@@ -108,11 +109,16 @@ def test_semcorr_translation_equivariance():
     t_a = torch.tensor([[0.3, -0.2, 0.5], [1.0, 0.0, -0.4]], dtype=torch.float64)
     t_b = torch.tensor([[-0.1, 0.7, 0.2], [0.0, 0.3, 0.3]], dtype=torch.float64)
     T = model(pa, fa, pb, fb).T_pred
+    T_b_moved = model(pa, fa, pb + t_b[:, None], fb).T_pred
+    torch.testing.assert_close(T_b_moved, translation_transform(t_b) @ T, atol=1e-9, rtol=0)
     T_moved = model(pa + t_a[:, None], fa, pb + t_b[:, None], fb).T_pred
     expected = translation_transform(t_b) @ T @ translation_transform(-t_a)
-    torch.testing.assert_close(T_moved, expected, atol=1e-9, rtol=0)
-    # and it is not trivially invariant: the prediction does change
-    assert (T_moved - T).abs().max() > 0.1
+    if centre_a:
+        torch.testing.assert_close(T_moved, expected, atol=1e-9, rtol=0)
+        # and it is not trivially invariant: the prediction does change
+        assert (T_moved - T).abs().max() > 0.1
+    else:
+        assert (T_moved - expected).abs().max() > 1e-4
 
 
 def test_taxpose_ignores_features_of_any_width():

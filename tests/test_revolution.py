@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from semcorr.geometry import local_normals
 from semcorr.perception.revolution import axis_of_revolution, revolution_frame
-from vessels import R_OUT, in_camera, vessel_view
+from vessels import HEIGHT, R_OUT, in_camera, vessel_view
 
 def _fit_frame(points: np.ndarray):
     p = torch.as_tensor(points, dtype=torch.float64)[None]
@@ -104,3 +104,25 @@ def test_degenerate_and_bad_input():
         axis_of_revolution(plane, normals[:, :10])
     with pytest.raises(ValueError, match="at least 6 points"):
         axis_of_revolution(plane[:, :4], normals[:, :4])
+
+
+def test_the_origin_stays_on_the_vessel_where_the_centroid_moves_with_the_view():
+    """The frame's origin (the axis's point halfway between the view's ends along it) in the body frame: on the
+    axis and near mid-height, within 3 mm from view to view, from the side and from above; the centroid of
+    the points in view moves by more than that."""
+    origins, centroids = [], []
+    for k, (azimuth, elevation) in enumerate([(0.3, 20.0), (2.0, 45.0), (3.5, 30.0), (5.0, 60.0)]):
+        e = np.radians(elevation)
+        body = vessel_view(np.array([np.cos(e) * np.cos(azimuth), np.cos(e) * np.sin(azimuth), np.sin(e)]), seed=k)
+        pts, R, t = in_camera(body, k + 2)
+        _, origin, _ = _fit_frame(pts)
+        origins.append(R.T @ (origin[0].numpy() - t))
+        centroids.append(body.mean(0))
+    origins, centroids = np.array(origins), np.array(centroids)
+    assert np.linalg.norm(origins[:, :2], axis=1).max() < 0.002  # on the axis
+    spread = max(np.linalg.norm(a - b) for a in origins for b in origins)
+    assert spread < 0.003
+    assert max(np.linalg.norm(a - b) for a in centroids for b in centroids) > 5 * spread
+    assert np.abs(origins[:, 2] - 0.5 * HEIGHT).max() < 0.004  # near the middle of the vessel's height
+    with pytest.raises(ValueError, match="extent_quantile"):
+        revolution_frame(torch.as_tensor(pts)[None], torch.as_tensor(pts)[None], extent_quantile=0.5)

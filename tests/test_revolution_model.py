@@ -23,9 +23,14 @@ def _pair(view=(0.5, 0.4, 0.7), seed: int = 0) -> tuple[torch.Tensor, torch.Tens
     return torch.as_tensor(a)[None], torch.as_tensor(b)[None]
 
 
+#: the two ways of putting A in its frame; "frame" with an inner model that takes A's points as given
+POSITIONS = {"keep": {}, "frame": {"position": "frame", "inner_kwargs": {**SMALL, "centre_a": False}}}
+
+
 def _model(**kw) -> RevolutionFrameModel:
     torch.manual_seed(0)
-    return create_model("semcorr_rev", feature_dim=0, inner_kwargs=SMALL, **kw).double().eval()
+    kw = {"inner_kwargs": SMALL, **kw}
+    return create_model("semcorr_rev", feature_dim=0, **kw).double().eval()
 
 
 def _move(points: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
@@ -68,16 +73,25 @@ def test_registered_under_both_names_and_rebuilt_from_its_config():
         create_model("semcorr_rev", feature_dim=0, normals_k=2)
     with pytest.raises(ValueError, match="levels"):
         create_model("semcorr_rev", feature_dim=0, levels=0)
+    with pytest.raises(ValueError, match="position"):
+        create_model("semcorr_rev", feature_dim=0, position="centroid")
+    with pytest.raises(ValueError, match="train_search"):
+        create_model("semcorr_rev", feature_dim=0, train_search="coarse")
+    framed = _model(**POSITIONS["frame"])
+    assert framed.config()["position"] == "frame" and "position" not in model.config()
+    assert create_model("semcorr_rev", **framed.config()).config() == framed.config()
 
 
-def test_untrained_prediction_follows_any_motion_of_a():
+@pytest.mark.parametrize("position", POSITIONS)
+def test_untrained_prediction_follows_any_motion_of_a(position):
     pa, pb = _pair()
-    _assert_follows_a(_model(), pa, pb)
+    _assert_follows_a(_model(**POSITIONS[position]), pa, pb)
 
 
-def test_trained_prediction_follows_any_motion_of_a():
+@pytest.mark.parametrize("position", POSITIONS)
+def test_trained_prediction_follows_any_motion_of_a(position):
     """After 30 steps towards a goal on this pair (weights far from their start), the same exactness."""
-    model = _model().train()
+    model = _model(**POSITIONS[position]).train()
     pa, pb = _pair()
     goal = _rigid(7)
     f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
@@ -94,9 +108,10 @@ def test_trained_prediction_follows_any_motion_of_a():
     _assert_follows_a(model.eval(), pa, pb)
 
 
-def test_the_exactness_test_fails_without_the_frame(monkeypatch):
-    """With A's frame replaced by the identity (A given to the inner model as it is), the prediction no
-    longer follows A's rotations: the check above can fail."""
+@pytest.mark.parametrize("position", POSITIONS)
+def test_the_exactness_test_fails_without_the_frame(monkeypatch, position):
+    """With A's frame replaced by the identity (A given to the inner model as it is, or only shifted), the
+    prediction no longer follows A's rotations: the check above can fail."""
     def no_frame(points, normals, **kw):
         eye = torch.eye(3, dtype=points.dtype).expand(points.shape[0], 3, 3)
         return eye, points.mean(1), {}
@@ -104,7 +119,23 @@ def test_the_exactness_test_fails_without_the_frame(monkeypatch):
     monkeypatch.setattr(rev_module, "revolution_frame", no_frame)
     pa, pb = _pair()
     with pytest.raises(AssertionError):
-        _assert_follows_a(_model(), pa, pb, seeds=(1,))
+        _assert_follows_a(_model(**POSITIONS[position]), pa, pb, seeds=(1,))
+
+
+def test_the_frame_position_needs_its_origin_and_not_only_the_inner_centring(monkeypatch):
+    """``position="frame"`` with an inner model that takes A as given: A's frame origin keeps the prediction
+    following A's translations; with the origin replaced by a fixed point it no longer does."""
+    def fixed_origin(points, normals, **kw):
+        F, _, info = revolution_frame(points, normals, **kw)
+        return F, torch.zeros_like(points[:, 0]), info
+
+    revolution_frame = rev_module.revolution_frame
+    pa, pb = _pair()
+    model = _model(**POSITIONS["frame"])
+    _assert_follows_a(model, pa, pb, seeds=(1,))
+    monkeypatch.setattr(rev_module, "revolution_frame", fixed_origin)
+    with pytest.raises(AssertionError):
+        _assert_follows_a(model, pa, pb, seeds=(1,))
 
 
 def test_a_is_seen_in_the_same_pose_whatever_its_pose():
@@ -118,3 +149,110 @@ def test_a_is_seen_in_the_same_pose_whatever_its_pose():
         turned, turned0 = _move(moved, model.turn_of_a(moved)[0]), _move(pa, G0)
         shift = turned.mean(1, keepdim=True) - turned0.mean(1, keepdim=True)
         torch.testing.assert_close(turned - shift, turned0, atol=1e-5, rtol=0)
+
+
+def test_in_the_frame_position_a_reaches_the_inner_model_at_the_same_place_whatever_its_pose():
+    """``position="frame"``: A moved into its frame is the same cloud, not only up to a shift, for every pose
+    of A, and its frame's origin is the input frame's origin."""
+    model = _model(**POSITIONS["frame"])
+    pa, _ = _pair()
+    turned0 = _move(pa, model.turn_of_a(pa)[0])
+    for seed in (4, 5):
+        moved = _move(pa, _rigid(seed))
+        torch.testing.assert_close(_move(moved, model.turn_of_a(moved)[0]), turned0, atol=1e-5, rtol=0)
+    heights = turned0[0, :, 2]
+    assert abs(float(heights.quantile(0.02) + heights.quantile(0.98))) < 0.002  # the origin halfway up
+
+
+def test_the_fast_search_is_used_in_training_only():
+    """``train_search="fast"``: in training A's frame comes from the coarse search (within 0.5° of the exact one
+    here, but not identical); in prediction from the exact one, so the exactness above holds."""
+    pa, _ = _pair()
+    model = _model(train_search="fast")
+    exact = model.turn_of_a(pa)[0]
+    torch.testing.assert_close(exact, _model().turn_of_a(pa)[0])
+    fast = model.train().turn_of_a(pa)[0]
+    angle = float(geodesic_distance(fast[None, :3, :3], exact[None, :3, :3]))
+    assert 0.0 < angle < np.radians(0.5)
+    assert model.config()["train_search"] == "fast" and "train_search" not in _model().config()
+
+
+TEMPLATE = {"a_input": "template", **POSITIONS["frame"]}
+
+
+def test_the_template_stands_for_a_at_prediction_and_follows_its_frame():
+    """``a_input="template"``: after the training pairs are observed, the prediction is the inner model's on the
+    training pair's A in its frame, carried by the view's frame; exact under any motion of A; of two templates
+    the one the view lies on is used; without templates, and in training, the view itself."""
+    pa, pb = _pair()
+    other = torch.as_tensor(vessel_view(np.array([-0.3, 0.8, 0.5]), seed=3)[:300])[None] * 1.6  # a larger vessel
+    model = _model(**TEMPLATE)
+    f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
+    with torch.no_grad():
+        by_view = model(pa, f0, pb, fb).T_pred
+        torch.testing.assert_close(by_view, _model(**POSITIONS["frame"])(pa, f0, pb, fb).T_pred)  # no template yet
+        seen = _move(pa, _rigid(8))  # the training pair's A: the same vessel, elsewhere and another view's rows
+        model.observe_training_pairs([other[0], seen[0, ::2]], [torch.zeros(300, 0), torch.zeros(150, 0)])
+        assert model.template_points_a.shape == (2, 256, 3)
+        turned = _move(pa, model.turn_of_a(pa)[0])
+        assert int(model.nearest_template(turned)) == 1
+        out = model(pa, f0, pb, fb)
+        template = model.template_points_a[1:2]
+        expected = model.inner(template, torch.zeros(1, 256, 0, dtype=pa.dtype), pb, fb).T_pred @ model.turn_of_a(pa)
+        torch.testing.assert_close(out.T_pred, expected)
+        assert float((out.T_pred - by_view).abs().max()) > 1e-4
+        torch.testing.assert_close(out.virtual_a, _move(pa, out.T_pred[0]))
+    _assert_follows_a(model, pa, pb)
+    model.train()
+    with torch.no_grad():
+        torch.testing.assert_close(model(pa, f0, pb, fb).T_pred, by_view, atol=1e-3, rtol=0)  # the fast search's view
+
+
+def test_the_templates_travel_in_the_checkpoint_and_view_models_keep_none():
+    pa, pb = _pair()
+    model = _model(**TEMPLATE)
+    model.observe_training_pairs([pa[0]], [torch.zeros(pa.shape[1], 0)])
+    state = model.state_dict()
+    assert state["template_points_a"].shape == (1, 256, 3)
+    fresh = _model(**TEMPLATE)
+    fresh.load_state_dict(state)
+    torch.testing.assert_close(fresh.template_points_a, model.template_points_a)
+    f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
+    with torch.no_grad():
+        torch.testing.assert_close(fresh(pa, f0, pb, fb).T_pred, model(pa, f0, pb, fb).T_pred)
+    view = _model()
+    assert not any(k.startswith("template") for k in view.state_dict())  # the first version's checkpoints load
+    view.observe_training_pairs([pa[0]], [torch.zeros(pa.shape[1], 0)])
+    assert len(view.template_points_a) == 0
+    with pytest.raises(ValueError, match="a_input"):
+        create_model("semcorr_rev", feature_dim=0, a_input="demo")
+
+
+def test_a_fit_shows_the_model_its_training_pairs_in_its_input_frame(tmp_path):
+    """CrossPoseModule.on_fit_start: the data module's pairs reach observe_training_pairs normalised (B's centroid
+    at the origin, up onto +z, divided by the length scale), so the template is the pair's A in its frame."""
+    import lightning as L
+
+    from semcorr.model.data import CrossPoseDataModule, TrainingPair
+    from semcorr.model.module import CrossPoseModule
+
+    pa, pb = _pair()
+    pair = TrainingPair(points_a=pa[0].numpy().astype(np.float32), feats_a=np.zeros((300, 0), np.float32),
+                        points_b=pb[0].numpy().astype(np.float32), feats_b=np.zeros((120, 0), np.float32),
+                        T_goal_from_start=np.eye(4), up=np.array([0.0, 0.0, 1.0]))
+    dm = CrossPoseDataModule(num_points=64, batch_size=2, steps=1, val_transforms=1)
+    dm.add_pairs([pair])
+    torch.manual_seed(0)
+    module = CrossPoseModule(model="semcorr_rev", model_kwargs={**TEMPLATE, "levels": 4, "train_search": "fast",
+                                                                "inner_kwargs": {**SMALL, "centre_a": False}},
+                             feature_dim=0, up_axis=[0.0, 0.0, 1.0])
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                        accelerator="cpu", max_steps=1, limit_val_batches=0, num_sanity_val_steps=0,
+                        default_root_dir=str(tmp_path))
+    trainer.fit(module, dm)
+    templates = module.model.template_points_a
+    assert templates.shape == (1, 256, 3)
+    normalised = (pa[0] - pb[0].mean(0)) / module.hparams.length_scale
+    rows = torch.linspace(0, 299, 256).round().long()
+    expected = _move(normalised[rows][None].float(), module.model.eval().turn_of_a(normalised[rows][None].float())[0])
+    torch.testing.assert_close(templates, expected, atol=1e-4, rtol=0)

@@ -97,8 +97,12 @@ class Profile:
         #: the plugin's defaults are its CPU profile (docs/equivariant-model.md); the invariant frame named, so the
         #: checkpoints of the per-point frames (the first version) are not reused
         "semcorr_vn": {"invariant_frame": "object"},
-        #: the inner model: semcorr's CPU profile
-        "semcorr_rev": {"inner": "semcorr", "inner_kwargs": {"emb_dim": 128, "ff_dim": 256}},
+        #: the inner model: semcorr's CPU profile, taking A in its frame as given (A's frame origin on the axis,
+        #: not the centroid of the points in view); the frame searched fast in training; at prediction the inner
+        #: model gets the training pair's A in its frame, carried over by the view's frame
+        #: (docs/equivariant-model.md)
+        "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "a_input": "template",
+                        "inner_kwargs": {"emb_dim": 128, "ff_dim": 256, "centre_a": False}},
     })
 
     def model_backbone(self) -> tuple[str, dict]:
@@ -125,6 +129,7 @@ PROFILES: dict[str, Profile] = {
                       "taxpose": {"emb_dim": 32, "edge_widths": [16, 16, 32], "k": 8, "ff_dim": 64},
                       "semcorr_vn": {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 8, "edge_pool": 64, "ff_dim": 32,
                                      "residual_channels": 4},
-                      "semcorr_rev": {"inner": "semcorr", "inner_kwargs": {"emb_dim": 32, "ff_dim": 64},
-                                      "levels": 4}}),
+                      "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "levels": 4,
+                                      "a_input": "template",
+                                      "inner_kwargs": {"emb_dim": 32, "ff_dim": 64, "centre_a": False}}}),
 }

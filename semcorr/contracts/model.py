@@ -64,6 +64,13 @@ class CrossPoseModel(Contract, nn.Module, ABC):
         feats_b: torch.Tensor,
     ) -> CrossPoseOutput: ...
 
+    def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor]) -> None:
+        """Called once before training (``CrossPoseModule.on_fit_start``) with each training pair's manipulator
+        as the model's ``forward`` gets it: points (N_i, 3) in the input frame and features (N_i, C). A model
+        that predicts from what it saw in training keeps it here, in buffers, so its checkpoint carries it;
+        the default keeps nothing."""
+        return None
+
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
         return {"feature_dim": 8}

@@ -61,6 +61,22 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         self.feature_dim = feature_dim
         self._val_errors: list[torch.Tensor] = []
 
+    def on_fit_start(self) -> None:
+        """Shows the model its training pairs' manipulators in its input frame
+        (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`), when the fit has a data
+        module with pairs."""
+        all_pairs = getattr(getattr(self.trainer, "datamodule", None), "all_pairs", None)
+        if all_pairs is None:
+            return
+        points, feats = [], []
+        for pair in all_pairs():
+            pa = torch.as_tensor(pair.points_a, dtype=torch.float32, device=self.device)[None]
+            pb = torch.as_tensor(pair.points_b, dtype=torch.float32, device=self.device)[None]
+            pa_n, _, _ = self._normalise(pa, pb, self._up(pair.up, 1))
+            points.append(pa_n[0])
+            feats.append(torch.as_tensor(pair.feats_a, dtype=torch.float32, device=self.device))
+        self.model.observe_training_pairs(points, feats)
+
     # ------------------------------------------------------------------ steps
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
         up = self._up(batch.get("up"), batch["points_a"].shape[0])

@@ -117,6 +117,9 @@ def axis_of_revolution(points: torch.Tensor, normals: torch.Tensor, weights: tor
                          f"{tuple(points.shape)} and {tuple(normals.shape)}")
     if points.shape[1] < 6:
         raise ValueError(f"axis_of_revolution: needs at least 6 points to fix an axis, got {points.shape[1]}")
+    if levels < 1 or grid < 1 or grid_points < 6:
+        raise ValueError(f"axis_of_revolution: levels and grid must be >= 1 and grid_points >= 6, got {levels}, "
+                         f"{grid} and {grid_points}")
     dtype = points.dtype
     p = points.detach().double()
     n = torch.nn.functional.normalize(normals.detach().double(), dim=-1, eps=eps)
@@ -167,12 +170,16 @@ def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: float = 1.3, near_axis: float = 0.5,
                      far_side: float = 0.3, min_points: int = 3, handle_fraction: float = 0.02, levels: int = 10,
-                     eps: float = 1e-9
+                     grid: int = 1024, grid_points: int = 128, extent_quantile: float = 0.02, eps: float = 1e-9
                      ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """A frame on a vessel with a handle from one view: rows (B, 3, 3) ``x`` (towards the handle), ``y``,
-    ``z`` (the axis, from the bottom towards the opening), and its origin (B, 3) on the axis.
+    ``z`` (the axis, from the bottom towards the opening), and its origin (B, 3): the axis's point halfway
+    between the cloud's ends along the axis (its ``extent_quantile`` and ``1 - extent_quantile`` quantiles of
+    height, so a few stray points do not move it). A view of a vessel from above its rim shows both the rim
+    and the wall's lower edge, so the origin stays at about the same place on the vessel from view to view,
+    where the centroid of the points in view moves towards the side that is seen.
 
-    The axis is :func:`axis_of_revolution`'s (``levels``: its search's refinement levels). The body's radius
+    The axis is :func:`axis_of_revolution`'s (``levels``, ``grid``, ``grid_points``: its search's). The body's radius
     is the median distance from the axis of its wall (the points the axis explains whose normals are more
     across the axis than along it). The handle's points are those farther from the axis than ``outside`` ×
     that radius that the axis does not explain (their weight in the fit under half the largest), at least
@@ -190,7 +197,9 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     ``radius`` (B,) and ``fit``. Without a handle in view ``x`` points away from the wall that is in view (a
     handle hides only behind the body); without a sign cue ``z`` is kept as the fit gave it. Rotation- and
     translation-equivariant where the sign's cues are found (to :func:`axis_of_revolution`'s precision)."""
-    fit = axis_of_revolution(points, normals, levels=levels, eps=eps)
+    if not 0.0 <= extent_quantile < 0.5:
+        raise ValueError(f"revolution_frame: extent_quantile must be in [0, 0.5), got {extent_quantile}")
+    fit = axis_of_revolution(points, normals, levels=levels, grid=grid, grid_points=grid_points, eps=eps)
     d = fit.direction.double()
     p = points.detach().double()
     n = torch.nn.functional.normalize(normals.detach().double(), dim=-1, eps=eps)
@@ -223,6 +232,9 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     x = torch.nn.functional.normalize(x - (x * z).sum(-1, keepdim=True) * z, dim=-1, eps=eps)
     y = torch.cross(z, x, dim=-1)
     frame = torch.stack([x, y, z], dim=1).to(points.dtype)
+    ends = torch.quantile(h, torch.tensor([extent_quantile, 1.0 - extent_quantile], dtype=h.dtype, device=h.device),
+                          dim=1)  # (2, B)
+    origin = fit.point.double() + 0.5 * (ends[0] + ends[1])[:, None] * d
     info = {"handle": has_handle, "far_side": has_far, "bottom": has_bottom, "signed": has_far | has_bottom,
             "radius": body_r.to(points.dtype), "fit": fit}
-    return frame, fit.point, info
+    return frame, origin.to(points.dtype), info

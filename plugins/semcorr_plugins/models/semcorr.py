@@ -104,7 +104,10 @@ class SemCorrModel(CrossPoseModel):
     embedder sees the local shape; 0 (the default) is the paper's ``[F, P - mean(P)]``. ``normals_pool``: the
     neighbours come from that many evenly spaced points of the cloud, so training samples (``num_points``) and
     full test clouds get normals over the same area of the object (keep it at most the training
-    ``num_points``).
+    ``num_points``). ``centre_a``: A's points enter ``g_ε`` as ``P - mean(P)`` (the default, the paper's); off,
+    as given: for a caller that puts A in a frame of its own, whose origin stays on the same place of the
+    object from view to view where the centroid of the points in view does not (``semcorr_rev`` with
+    ``position="frame"``). Off, the model alone no longer follows translations of A.
     """
 
     def __init__(
@@ -120,6 +123,7 @@ class SemCorrModel(CrossPoseModel):
         normalize_embedding: bool = True,
         normals_k: int = 0,
         normals_pool: int = 256,
+        centre_a: bool = True,
     ) -> None:
         super().__init__()
         embed_hidden = list(embed_hidden) if embed_hidden is not None else [emb_dim // 4, emb_dim // 2, emb_dim]
@@ -143,6 +147,7 @@ class SemCorrModel(CrossPoseModel):
             normalize_embedding=normalize_embedding,
             normals_k=int(normals_k),
             normals_pool=int(normals_pool),
+            centre_a=bool(centre_a),
         )
         dims = [self.feature_dim + (6 if normals_k else 3), *embed_hidden, emb_dim]
         self.embed_a = mlp(dims)
@@ -162,10 +167,10 @@ class SemCorrModel(CrossPoseModel):
     def config(self) -> dict[str, Any]:
         return dict(self._config)
 
-    def _embed(self, net: nn.Module, points: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
-        """g_ε([F, P - mean(P)]) (with ``normals_k``: g_ε([F, P - mean(P), normals(P)])): (B, N, 3), (B, N, C)
-        → (B, N, emb_dim)."""
-        parts = [feats, points - points.mean(dim=1, keepdim=True)]
+    def _embed(self, net: nn.Module, points: torch.Tensor, feats: torch.Tensor, centre: bool = True) -> torch.Tensor:
+        """g_ε([F, P - mean(P)]) (with ``normals_k``: g_ε([F, P - mean(P), normals(P)]); ``centre`` off: P as
+        given): (B, N, 3), (B, N, C) → (B, N, emb_dim)."""
+        parts = [feats, points - points.mean(dim=1, keepdim=True) if centre else points]
         if self._config["normals_k"]:
             parts.append(local_normals(points, self._config["normals_k"], self._config["normals_pool"]))
         emb = net(torch.cat(parts, dim=-1))
@@ -182,7 +187,7 @@ class SemCorrModel(CrossPoseModel):
                 f"SemCorrModel: built for feature_dim={self.feature_dim} but got feats_a C={feats_a.shape[-1]}, "
                 f"feats_b C={feats_b.shape[-1]}; rebuild the model with the feature_dim of your training pairs"
             )
-        emb_a = self._embed(self.embed_a, points_a, feats_a)
+        emb_a = self._embed(self.embed_a, points_a, feats_a, self._config["centre_a"])
         emb_b = self._embed(self.embed_b, points_b, feats_b)
         psi_a, w_ab = self.pointer_ab(emb_a, emb_b)  # (B, N, D), (B, N, M)
         psi_b, w_ba = self.pointer_ba(emb_b, emb_a)  # (B, M, D), (B, M, N)
