@@ -7,6 +7,7 @@ from typing import Any, Literal
 import lightning as L
 import torch
 
+from semcorr.contracts.model import CrossPoseModel
 from semcorr.geometry import rotation_error_deg, transform_points
 from semcorr.model.losses import cross_pose_losses
 from semcorr.model.predictor import CrossPoseFrames, check_module_arguments
@@ -64,9 +65,9 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
     def on_fit_start(self) -> None:
         """Shows the model its training pairs' manipulators in its input frame
         (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`), when the fit has a data
-        module with pairs."""
+        module with pairs; nothing for a model that keeps nothing."""
         all_pairs = getattr(getattr(self.trainer, "datamodule", None), "all_pairs", None)
-        if all_pairs is None:
+        if all_pairs is None or type(self.model).observe_training_pairs is CrossPoseModel.observe_training_pairs:
             return
         points, feats = [], []
         for pair in all_pairs():
