@@ -92,11 +92,12 @@ class RevolutionFrameModel(CrossPoseModel):
         self.inner = create_model(inner, feature_dim=self.feature_dim, **inner_kwargs)
         self._config = dict(feature_dim=self.feature_dim, inner=inner, inner_kwargs=inner_kwargs,
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
-        # the first version's checkpoints have none of these keys
-        later = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256}
-        given = {"position": position, "train_search": train_search, "a_input": a_input,
-                 "template_points": int(template_points)}
-        self._config.update({k: v for k, v in given.items() if v != later[k]})
+        self.position, self.train_search, self.a_input = position, train_search, a_input
+        # the options' keys only where they differ from the first version (whose checkpoints have none of them)
+        self._config.update({k: v for k, v, first in (("position", position, "keep"),
+                                                      ("train_search", train_search, "exact"),
+                                                      ("a_input", a_input, "view"),
+                                                      ("template_points", int(template_points), 256)) if v != first})
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -121,7 +122,7 @@ class RevolutionFrameModel(CrossPoseModel):
     def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor]) -> None:
         """Keeps each training pair's A (``template_points`` evenly spaced rows), turned into its frame, as the
         templates of ``a_input="template"`` (nothing for ``"view"``)."""
-        if self._config.get("a_input", "view") != "template" or not points_a:
+        if self.a_input != "template" or not points_a:
             return
         n = self.template_points_a.shape[1]
         ref = self.template_points_a
@@ -140,7 +141,7 @@ class RevolutionFrameModel(CrossPoseModel):
             F, origin, _ = revolution_frame(p, normals, **(FAST_SEARCH if fast else {"levels": self._config["levels"]}))
             G = torch.eye(4, dtype=p.dtype, device=p.device).repeat(p.shape[0], 1, 1)
             G[:, :3, :3] = F
-            if self._config.get("position", "keep") == "frame":
+            if self.position == "frame":
                 G[:, :3, 3] = -(F @ origin[..., None])[..., 0]
             else:
                 mu = p.mean(dim=1)
@@ -150,7 +151,7 @@ class RevolutionFrameModel(CrossPoseModel):
     def turn_of_a(self, points_a: torch.Tensor) -> torch.Tensor:
         """(B, 4, 4) ``G``: A's points (B, N, 3) turned about their centroid into A's revolution frame
         (``position="frame"``: moved into it, its origin onto the origin)."""
-        return self._frame_turn(points_a, fast=self.training and self._config.get("train_search") == "fast")
+        return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")
 
     def nearest_template(self, turned_a: torch.Tensor) -> torch.Tensor:
         """(B,) index of the template nearest each view already in its frame (B, N, 3): the mean distance from
@@ -165,7 +166,7 @@ class RevolutionFrameModel(CrossPoseModel):
         G = self.turn_of_a(points_a).to(points_a.dtype)
         R, t = G[:, :3, :3], G[:, :3, 3]
         turned_a = points_a @ R.transpose(1, 2) + t[:, None]
-        if not self.training and self._config.get("a_input", "view") == "template" and len(self.template_points_a):
+        if not self.training and self.a_input == "template" and len(self.template_points_a):
             k = self.nearest_template(turned_a)
             ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
             out = self.inner(ta, tf, points_b, feats_b)
