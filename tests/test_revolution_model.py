@@ -237,13 +237,16 @@ def test_a_fit_shows_the_model_its_training_pairs_in_its_input_frame(tmp_path):
     from semcorr.model.module import CrossPoseModule
 
     pa, pb = _pair()
+    later = torch.as_tensor(vessel_view(np.array([-0.5, -0.4, 0.7]), seed=7)[:300]) + torch.tensor([0.2, 0.0, 0.1])
     pair = TrainingPair(points_a=pa[0].numpy().astype(np.float32), feats_a=np.zeros((300, 0), np.float32),
                         points_b=pb[0].numpy().astype(np.float32), feats_b=np.zeros((120, 0), np.float32),
-                        T_goal_from_start=np.eye(4), up=np.array([0.0, 0.0, 1.0]))
+                        T_goal_from_start=np.eye(4), up=np.array([0.0, 0.0, 1.0]),
+                        later_a=later.numpy().astype(np.float32))
     dm = CrossPoseDataModule(num_points=64, batch_size=2, steps=1, val_transforms=1)
     dm.add_pairs([pair])
     torch.manual_seed(0)
     module = CrossPoseModule(model="semcorr_rev", model_kwargs={**TEMPLATE, "levels": 4, "train_search": "fast",
+                                                                "template_frame": "views",
                                                                 "inner_kwargs": {**SMALL, "centre_a": False}},
                              feature_dim=0, up_axis=[0.0, 0.0, 1.0])
     trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
@@ -254,5 +257,79 @@ def test_a_fit_shows_the_model_its_training_pairs_in_its_input_frame(tmp_path):
     assert templates.shape == (1, 256, 3)
     normalised = (pa[0] - pb[0].mean(0)) / module.hparams.length_scale
     rows = torch.linspace(0, 299, 256).round().long()
-    expected = _move(normalised[rows][None].float(), module.model.eval().turn_of_a(normalised[rows][None].float())[0])
-    torch.testing.assert_close(templates, expected, atol=1e-4, rtol=0)
+    G = module.model.eval().turn_of_a(normalised[rows][None].float())[0]
+    torch.testing.assert_close(templates, _move(normalised[rows][None].float(), G), atol=1e-4, rtol=0)
+    # the later view reaches the model normalised as A is
+    later_n = ((later - pb[0].mean(0)) / module.hparams.length_scale).float()
+    expected = module.model.views_correction(normalised[rows].float(), G, later_n[rows])
+    torch.testing.assert_close(module.model.template_correction[0], expected, atol=1e-4, rtol=0)
+    assert float((expected - torch.eye(4)).abs().max()) > 1e-3
+
+
+def _azimuth(deg: float, up: float = 0.7) -> np.ndarray:
+    return np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg)), up])
+
+
+def test_a_later_view_gives_the_template_the_frame_its_view_hides():
+    """``template_frame="views"``: a training view that shows no handle (seen 120° from it, the handle hidden)
+    guesses the frame's x wrong (behind the wall in view: 60° off); the demonstration's later view (20°) fixes it,
+    so a new view that shows the handle (60°) is sent where the training pair's A went, moved as that view's mug is
+    from it, where the view's frame alone is off."""
+    M0, M1 = _rigid(4), _rigid(6)
+    hidden = _move(torch.as_tensor(vessel_view(_azimuth(120), handle=False, seed=1)[:300]), M0)
+    later = _move(torch.as_tensor(vessel_view(_azimuth(20), seed=2)[:300]), M0)
+    new = _move(torch.as_tensor(vessel_view(_azimuth(60), seed=5)[:300]), M1)[None]
+    _, pb = _pair()
+    f0, fb = torch.zeros(1, 300, 0, dtype=torch.float64), torch.zeros(1, pb.shape[1], 0, dtype=torch.float64)
+    by_view, by_views = _model(**TEMPLATE), _model(**TEMPLATE, template_frame="views")
+    with torch.no_grad():
+        by_view.observe_training_pairs([hidden], [torch.zeros(300, 0)], later_a=[later])
+        by_views.observe_training_pairs([hidden], [torch.zeros(300, 0)], later_a=[later])
+        torch.testing.assert_close(by_view.template_correction, torch.eye(4, dtype=torch.float64)[None])  # "view"
+        G_view = by_views.turn_of_a(hidden[None])[0]
+        G_views = torch.linalg.inv(by_views.template_correction[0]) @ G_view
+        handle = M0[:3, :3] @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+        angle = lambda G: float(torch.rad2deg(torch.arccos((G[0, :3] @ handle).clamp(-1, 1))))
+        assert angle(G_view) > 40 and angle(G_views) < 5  # x towards the handle: wrong from the view, right from both
+        T_demo = by_view(hidden[None], f0, pb, fb).T_pred[0]  # the training pair's A: its template, its own frame
+        expected = T_demo @ M0 @ torch.linalg.inv(M1)
+        err = lambda T: float(torch.rad2deg(geodesic_distance(T[:, :3, :3], expected[None, :3, :3])))
+        assert err(by_view(new, f0, pb, fb).T_pred) > 40  # the view's frame: its guess of the handle's direction
+        assert err(by_views(new, f0, pb, fb).T_pred) < 10  # what is left: the frames' own errors (a few degrees)
+    _assert_follows_a(by_views, new, pb)
+    state = by_views.state_dict()
+    assert state["template_correction"].shape == (1, 4, 4)
+    fresh = _model(**TEMPLATE, template_frame="views")
+    fresh.load_state_dict(state)
+    with torch.no_grad():
+        torch.testing.assert_close(fresh(new, f0, pb, fb).T_pred, by_views(new, f0, pb, fb).T_pred)
+    old = {k: v for k, v in by_view.state_dict().items() if k != "template_correction"}  # before corrections
+    loaded = _model(**TEMPLATE, template_frame="views")
+    loaded.load_state_dict(old)
+    torch.testing.assert_close(loaded.template_correction, torch.eye(4, dtype=torch.float64)[None])
+    # set on the trained model, as the bench does with a checkpoint trained with the view's frame
+    by_view.set_prediction_kwargs(template_frame="views")
+    assert by_view.config()["template_frame"] == "views"
+    by_view.observe_training_pairs([hidden], [torch.zeros(300, 0)], later_a=[later])
+    torch.testing.assert_close(by_view.template_correction, by_views.template_correction)
+    with pytest.raises(ValueError, match="cannot be set on a trained model"):
+        by_view.set_prediction_kwargs(position="keep")
+
+
+def test_without_a_later_view_or_its_handle_the_template_keeps_its_view_frame():
+    pa, pb = _pair()
+    model = _model(**TEMPLATE, template_frame="views")
+    plain = _model(**TEMPLATE)
+    handleless = torch.as_tensor(vessel_view(np.array([0.5, 0.4, 0.7]), handle=False, seed=4)[:300]) + torch.tensor(
+        [0.2, 0.0, 0.1], dtype=torch.float64)
+    f0, fb = torch.zeros(1, 300, 0, dtype=torch.float64), torch.zeros(1, pb.shape[1], 0, dtype=torch.float64)
+    for later in (None, pa[0, :100], handleless):  # none; too few points; no handle in either
+        model.observe_training_pairs([handleless], [torch.zeros(300, 0)], later_a=[later])
+        plain.observe_training_pairs([handleless], [torch.zeros(300, 0)])
+        torch.testing.assert_close(model.template_correction, torch.eye(4, dtype=torch.float64)[None])
+        with torch.no_grad():
+            torch.testing.assert_close(model(pa, f0, pb, fb).T_pred, plain(pa, f0, pb, fb).T_pred)
+    with pytest.raises(ValueError, match="template_frame"):
+        create_model("semcorr_rev", feature_dim=0, a_input="template", template_frame="all")
+    with pytest.raises(ValueError, match="needs a_input='template'"):
+        create_model("semcorr_rev", feature_dim=0, template_frame="views")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -32,7 +34,12 @@ def test_save_load_roundtrip(tmp_path):
     np.testing.assert_array_equal(back.T_goal_from_start, pair.T_goal_from_start)
     assert back.T_goal_from_start.dtype == np.float64
     assert back.meta == pair.meta and back.feature_dim == 5
+    assert back.later_a is None
     assert not list(tmp_path.glob(".*.tmp"))  # atomic write leaves no temporary file
+    later = np.random.default_rng(0).normal(size=(20, 3))
+    back = load_pair(save_pair(tmp_path / "later.npz", replace(pair, later_a=later)))
+    np.testing.assert_array_equal(back.later_a, later.astype(np.float32))
+    assert back.later_a.dtype == np.float32
 
 
 def _write_npz(path, **arrays):
@@ -60,6 +67,9 @@ def test_load_pair_errors_name_file_and_field(tmp_path):
         load_pair(mismatch)
     with pytest.raises(ValueError, match="does not exist"):
         load_pair(tmp_path / "nope.npz")
+    flat = _write_npz(tmp_path / "later.npz", **fields, later_a=np.zeros((5, 2)), meta=meta)
+    with pytest.raises(ValueError, match=r"later\.npz.*later_a.*\(K, 3\)"):
+        load_pair(flat)
 
 
 # ---------------------------------------------------------------------------- data module

@@ -108,6 +108,17 @@ class BenchConfig:
         m = METHODS[method]
         return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate, m.objects)
 
+    def model_kwargs(self, method: str) -> tuple[dict[str, Any], dict[str, Any]]:
+        """``method``'s model arguments in the profile, split into those its training depends on and those only
+        its prediction does (the model class's ``prediction_kwargs``: a checkpoint trained with other values is
+        reused, set to these, its training pairs observed again)."""
+        from semcorr.bench.oneshot import model_prediction_kwargs
+
+        model = METHODS[method].model
+        kwargs = self.profile.model_kwargs.get(model, {})
+        later = set(model_prediction_kwargs(model)) & set(kwargs)
+        return ({k: v for k, v in kwargs.items() if k not in later}, {k: kwargs[k] for k in sorted(later)})
+
     def run_key(self, method: str) -> dict[str, Any]:
         """Everything a (method, shots, seed) result depends on besides shots and seed: what its training
         depends on (:meth:`train_key`) and the test-time settings."""
@@ -118,6 +129,7 @@ class BenchConfig:
                         else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
+            **({"prediction_kwargs": self.model_kwargs(method)[1]} if self.model_kwargs(method)[1] else {}),  # likewise
             **({"yaws": self.yaws_for(method)} if self.yaws_for(method) != 1 else {}),  # absent when off: earlier
             # records stay valid
             **({"max_points": self.max_points} if self.max_points is not None else {}),  # likewise
@@ -135,7 +147,7 @@ class BenchConfig:
         return {
             "version": BENCH_VERSION,
             "task": self.task, "setting": self.setting, "method": method, "model": METHODS[method].model,
-            "model_kwargs": p.model_kwargs.get(METHODS[method].model, {}),
+            "model_kwargs": self.model_kwargs(method)[0],
             "backbone": p.model_backbone()[0] if METHODS[method].features else None,
             "backbone_kwargs": p.model_backbone()[1] if METHODS[method].features else None,
             "whole_objects": METHODS[method].whole_objects,

@@ -158,6 +158,14 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
                            np.asarray(meta["T_world_from_a_goal"], float))
 
 
+def model_prediction_kwargs(model: str) -> tuple[str, ...]:
+    """The keyword arguments of the registered cross-pose model ``model`` that do not change its training
+    (``CrossPoseModel.prediction_kwargs``; loads its class only)."""
+    from semcorr.registry import MODELS
+
+    return tuple(getattr(MODELS.load(model), "prediction_kwargs", ()))
+
+
 def model_is_se3_equivariant(model: str) -> bool:
     """Whether the registered cross-pose model ``model`` declares ``se3_equivariant`` (loads its class only)."""
     from semcorr.registry import MODELS

@@ -45,9 +45,13 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     def own_pairs():  # the training pairs (memoised by the Workspace; built only when needed)
         return [ws.pair(i, m.features, m.objects) for i in chosen]
 
+    prediction_kwargs = cfg.model_kwargs(method)[1]
     if trained is not None:  # the training pairs are not built again: only their names are recorded
         module = module if module is not None else load_checkpoint(run_dir / "model.ckpt")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
+        if prediction_kwargs:  # what the model keeps for prediction, as this run's arguments say
+            module.model.set_prediction_kwargs(**prediction_kwargs)
+            module.observe_pairs(own_pairs())
     else:
         pairs = own_pairs()
         pair_names = [pair.meta["source"] for pair in pairs]
@@ -66,7 +70,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             import wandb
 
             wandb.finish()  # the next fit gets its own offline run in its own folder
-    train_fit = trained.get("train_fit") if trained is not None else None
+    train_fit = trained.get("train_fit") if trained is not None and not prediction_kwargs else None
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
         train_fit = training_fit(module, own_pairs())
     yaws = cfg.yaws_for(method)

@@ -49,6 +49,10 @@ class CrossPoseModel(Contract, nn.Module, ABC):
 
     kind: ClassVar[str] = "model"
     se3_equivariant: ClassVar[bool] = False
+    #: keyword arguments that change only what the model keeps from its training pairs for prediction
+    #: (:meth:`observe_training_pairs`), never its training: a checkpoint trained with other values serves once
+    #: they are set (:meth:`set_prediction_kwargs`) and its training pairs observed again (the bench does so)
+    prediction_kwargs: ClassVar[tuple[str, ...]] = ()
 
     feature_dim: int
 
@@ -64,12 +68,26 @@ class CrossPoseModel(Contract, nn.Module, ABC):
         feats_b: torch.Tensor,
     ) -> CrossPoseOutput: ...
 
-    def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor]) -> None:
+    def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor],
+                               later_a: list[torch.Tensor | None] | None = None) -> None:
         """Called once before training (``CrossPoseModule.on_fit_start``) with each training pair's manipulator
-        as the model's ``forward`` gets it: points (N_i, 3) in the input frame and features (N_i, C). A model
-        that predicts from what it saw in training keeps it here, in buffers, so its checkpoint carries it;
-        the default keeps nothing."""
+        as the model's ``forward`` gets it: points (N_i, 3) in the input frame and features (N_i, C); and
+        ``later_a``, per pair, more points of it (K_i, 3) in the same frame and placement, seen in its
+        demonstration's later frames (``TrainingPair.later_a``), or None. A model that predicts from what it saw
+        in training keeps it here, in buffers, so its checkpoint carries it; the default keeps nothing."""
         return None
+
+    def set_prediction_kwargs(self, **kwargs: Any) -> None:
+        """Sets keyword arguments of :attr:`prediction_kwargs` on a built (or loaded) model, so its
+        :meth:`config` names them; observe the training pairs again afterwards. ``ValueError`` for any other
+        key; a class that declares :attr:`prediction_kwargs` overrides this."""
+        unknown = sorted(set(kwargs) - set(self.prediction_kwargs))
+        if unknown:
+            raise ValueError(f"{type(self).__name__}: {', '.join(unknown)} cannot be set on a trained model (its "
+                             f"prediction-only arguments: {', '.join(self.prediction_kwargs) or 'none'})")
+        if kwargs:
+            raise NotImplementedError(f"{type(self).__name__} declares prediction_kwargs but does not override "
+                                      "set_prediction_kwargs")
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:

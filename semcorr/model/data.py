@@ -32,7 +32,10 @@ class TrainingPair:
     """``points_a`` (N, 3) / ``points_b`` (M, 3) float32 metres; ``feats_a`` (N, C) / ``feats_b`` (M, C)
     float32 (C may be 0); ``T_goal_from_start`` (4, 4) float64 rigid; ``meta``: JSON-serialisable dict
     (backbone name/config, source, ...); ``up``: (3,) unit world-up direction (against gravity) in the pair's
-    frame, e.g. the table normal seen by the demo camera, or None when unknown."""
+    frame, e.g. the table normal seen by the demo camera, or None when unknown. ``later_a``: (K, 3) float32
+    more points of A, seen in the demonstration's later frames and moved back to A's placement in ``points_a``
+    (:func:`semcorr.perception.later_view.later_view`), or None: not trained on, but shown to a model that keeps
+    what A looks like (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`)."""
 
     points_a: np.ndarray
     feats_a: np.ndarray
@@ -41,6 +44,7 @@ class TrainingPair:
     T_goal_from_start: np.ndarray
     meta: dict = field(default_factory=dict)
     up: np.ndarray | None = None
+    later_a: np.ndarray | None = None
 
     @property
     def feature_dim(self) -> int:
@@ -92,6 +96,14 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
             raise InputError(f"{where}: field 'up' must be a finite non-zero 3-vector (world up in the pair's "
                              f"frame) or None, got {pair.up!r}")
         up = up / np.linalg.norm(up)
+    later_a = None
+    if pair.later_a is not None:
+        later_a = np.asarray(pair.later_a)
+        if later_a.ndim != 2 or later_a.shape[1] != 3 or not np.issubdtype(later_a.dtype, np.number) \
+                or not np.isfinite(later_a).all():
+            raise InputError(f"{where}: field 'later_a' must be a finite (K, 3) array of points (more of A, in its "
+                             f"placement in 'points_a') or None, got shape {later_a.shape}")
+        later_a = later_a.astype(np.float32)
     return TrainingPair(
         points_a=arrays["points_a"].astype(np.float32),
         feats_a=arrays["feats_a"].astype(np.float32),
@@ -100,6 +112,7 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
         T_goal_from_start=T,
         meta=dict(pair.meta),
         up=up,
+        later_a=later_a,
     )
 
 
@@ -107,7 +120,7 @@ def save_pair(path: str | Path, pair: TrainingPair) -> Path:
     """Write ``pair`` to ``path`` (.npz, atomic); ``meta`` is stored as JSON."""
     pair = validate_pair(pair, f"save_pair({path})")
     buf = io.BytesIO()
-    extra = {} if pair.up is None else {"up": pair.up}
+    extra = {name: getattr(pair, name) for name in ("up", "later_a") if getattr(pair, name) is not None}
     np.savez(buf, **{name: getattr(pair, name) for name in _ARRAYS}, **extra, meta=np.array(json.dumps(pair.meta)))
     return atomic_write_bytes(path, buf.getvalue())
 
@@ -130,7 +143,8 @@ def load_pair(path: str | Path) -> TrainingPair:
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
         pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta,
-                            up=data["up"] if "up" in data.files else None)
+                            up=data["up"] if "up" in data.files else None,
+                            later_a=data["later_a"] if "later_a" in data.files else None)
     return validate_pair(pair, str(path))
 
 

@@ -20,10 +20,23 @@ from semcorr.model.data import CrossPoseDataModule, TrainingPair
 log = logging.getLogger(__name__)
 
 
-def pair_from_roi(roi: Any, meta: dict[str, Any]) -> TrainingPair:
-    """A :class:`TrainingPair` from a :class:`~semcorr.types.RegionOfInteraction`."""
+def pair_from_roi(roi: Any, meta: dict[str, Any], later_a: np.ndarray | None = None) -> TrainingPair:
+    """A :class:`TrainingPair` from a :class:`~semcorr.types.RegionOfInteraction` (``later_a``: the pair's
+    field)."""
     return TrainingPair(roi.a.points, roi.a.features, roi.b.points, roi.b.features, roi.T_goal_from_start, meta=meta,
-                        up=None if roi.up is None else np.asarray(roi.up, np.float64))
+                        up=None if roi.up is None else np.asarray(roi.up, np.float64), later_a=later_a)
+
+
+def interaction_view_of_a(demo: Any, roi: Any, points_a: np.ndarray) -> np.ndarray | None:
+    """The manipulator as the demonstration's interaction frame shows it, moved back to its first-frame
+    placement (:func:`semcorr.perception.later_view.later_view` with the region's motion; ``points_a``: the
+    whole first-frame cloud), or None when that frame is the first or too little of it is found."""
+    from semcorr.perception.later_view import later_view
+
+    if not 0 < roi.interaction_frame < len(demo.frames):
+        return None
+    later = later_view(demo, roi.interaction_frame, roi.T_goal_from_start, points_a)
+    return later if len(later) else None
 
 
 def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[str, Any],
@@ -32,7 +45,8 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
     (``objects="region"``) or the whole first-frame object clouds with the same demonstrated motion and up
     direction (``"whole"``; features from ``backbone``, None = geometry only), or those whole clouds with the
     region as one more feature channel (``"cue"``: :func:`semcorr.perception.cue.with_region_cue`, marking the
-    points of the region's clouds ``roi.a``/``roi.b``, as the region methods train on them)."""
+    points of the region's clouds ``roi.a``/``roi.b``, as the region methods train on them). With whole clouds
+    the pair's ``later_a`` is the manipulator as the interaction frame shows it (:func:`interaction_view_of_a`)."""
     if check_objects(objects, "training_pair") in ("whole", "cue"):
         from semcorr.perception.pipeline import demo_clouds
 
@@ -43,6 +57,7 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
             a = with_region_cue(a, pixel_mask(roi.a.pixels, roi.mask_a.shape))
             b = with_region_cue(b, pixel_mask(roi.b.pixels, roi.mask_b.shape))
         roi = replace(roi, a=a, b=b)
+        return pair_from_roi(roi, {**meta, "objects": objects}, later_a=interaction_view_of_a(demo, roi, a.points))
     return pair_from_roi(roi, {**meta, "objects": objects})
 
 

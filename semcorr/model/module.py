@@ -63,20 +63,30 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         self._val_errors: list[torch.Tensor] = []
 
     def on_fit_start(self) -> None:
-        """Shows the model its training pairs' manipulators in its input frame
-        (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`), when the fit has a data
-        module with pairs; nothing for a model that keeps nothing."""
+        """Shows the model its training pairs (:meth:`observe_pairs`), when the fit has a data module with pairs;
+        nothing for a model that keeps nothing."""
         all_pairs = getattr(getattr(self.trainer, "datamodule", None), "all_pairs", None)
         if all_pairs is None or type(self.model).observe_training_pairs is CrossPoseModel.observe_training_pairs:
             return
-        points, feats = [], []
-        for pair in all_pairs():
+        self.observe_pairs(all_pairs())
+
+    def observe_pairs(self, pairs) -> None:
+        """Shows the model the manipulators of the training pairs ``pairs`` in its input frame, with the more of
+        them their demonstrations' later frames saw (``TrainingPair.later_a``), normalised as A is
+        (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`)."""
+        points, feats, later = [], [], []
+        for pair in pairs:
             pa = torch.as_tensor(pair.points_a, dtype=torch.float32, device=self.device)[None]
             pb = torch.as_tensor(pair.points_b, dtype=torch.float32, device=self.device)[None]
-            pa_n, _, _ = self._normalise(pa, pb, self._up(pair.up, 1))
+            pa_n, _, (centre, R_up) = self._normalise(pa, pb, self._up(pair.up, 1))
             points.append(pa_n[0])
             feats.append(torch.as_tensor(pair.feats_a, dtype=torch.float32, device=self.device))
-        self.model.observe_training_pairs(points, feats)
+            if pair.later_a is None:
+                later.append(None)
+            else:  # the same normalisation as A's points (B's centroid, the up frame, the length scale)
+                pl = torch.as_tensor(pair.later_a, dtype=torch.float32, device=self.device)[None]
+                later.append(((pl - centre) @ R_up.transpose(1, 2) / self.hparams.length_scale)[0])
+        self.model.observe_training_pairs(points, feats, later_a=later)
 
     # ------------------------------------------------------------------ steps
     def _step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:

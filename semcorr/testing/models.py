@@ -87,6 +87,29 @@ def check_model(model: CrossPoseModel, batch: int = 2, n_a: int = 32, n_b: int =
     model.train()
     if getattr(type(model), "se3_equivariant", False):
         check_se3_equivariance(model, pa, fa, pb, fb, seed=seed)
+    check_prediction_kwargs(model)
+
+
+def check_prediction_kwargs(model: CrossPoseModel) -> None:
+    """A class's ``prediction_kwargs`` are init arguments that ``set_prediction_kwargs`` sets on a built model
+    (its ``config()`` then gives the same value back), and no other key is taken."""
+    import inspect
+
+    name = type(model).__qualname__
+    names = tuple(getattr(type(model), "prediction_kwargs", ()))
+    params = inspect.signature(type(model).__init__).parameters
+    for key in names:
+        _assert(key in params and params[key].default is not inspect.Parameter.empty,
+                f"{name}.prediction_kwargs names {key!r}, which is not a keyword argument of its __init__")
+        value = model.config().get(key, params[key].default)
+        model.set_prediction_kwargs(**{key: value})
+        _assert(model.config().get(key, params[key].default) == value,
+                f"{name}.set_prediction_kwargs({key}={value!r}) changed its config to {model.config().get(key)!r}")
+    try:
+        model.set_prediction_kwargs(not_a_prediction_kwarg=1)
+    except ValueError:
+        return
+    raise AssertionError(f"{name}.set_prediction_kwargs accepted an unknown key")
 
 
 def _random_rigid(batch: int, g: torch.Generator, dtype: torch.dtype) -> torch.Tensor:

@@ -35,6 +35,15 @@ then answers where the demonstration's mug goes relative to B (what it was train
 frame ``G`` carries that pose over: one demonstration teaches where B is and how its frame's mug sits there,
 not how every other mug's points look. Training is the same for both (the view, augmented); before any
 training pair is seen the template falls back to the view.
+
+**Where the template's frame comes from.** ``template_frame="view"``: from the training view, as every view's
+frame. A view that hides the handle guesses its direction (behind the wall in view), and with one template every
+prediction inherits the guess. ``template_frame="views"``: the frame of the training view together with the more
+of the same mug its demonstration's interaction frame saw (``TrainingPair.later_a``), where the two show a handle:
+its axes, about the view's origin (the point every view's frame is measured from), the axis's sign kept on the
+view's side. The inner model still gets the template as its view's frame put it (what it was trained on); the
+correction ``C = G_view · G_views⁻¹`` between the two frames goes between the inner model's transform and the new
+view's frame, ``T = T' C G``, so a new view whose frame is right is carried over as the mug the template really is.
 """
 
 from __future__ import annotations
@@ -67,12 +76,17 @@ class RevolutionFrameModel(CrossPoseModel):
     and 0.2 mm from the exact one on the Mug-Rack bench's views, at about a quarter of its time); prediction
     (``eval()``) always searches with ``levels``. ``a_input``: what the inner model gets for A at prediction,
     ``"view"`` or ``"template"`` (``template_points`` points of each training pair's A, evenly spaced rows;
-    see the module's docstring)."""
+    see the module's docstring). ``template_frame``: where a template's frame comes from, ``"view"`` (its
+    training view, as every view's) or ``"views"`` (its turn from that view together with the more of A its
+    demonstration's later frames saw, ``later_a`` of
+    :meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`, at least ``template_points`` of
+    them, where the two together show the handle; the origin stays the view's; see the module's docstring)."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
                  position: Literal["keep", "frame"] = "keep", train_search: Literal["exact", "fast"] = "exact",
-                 a_input: Literal["view", "template"] = "view", template_points: int = 256) -> None:
+                 a_input: Literal["view", "template"] = "view", template_points: int = 256,
+                 template_frame: Literal["view", "views"] = "view") -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -85,6 +99,7 @@ class RevolutionFrameModel(CrossPoseModel):
             raise ValueError(f"RevolutionFrameModel: train_search must be 'exact' or 'fast', got {train_search!r}")
         if a_input not in ("view", "template"):
             raise ValueError(f"RevolutionFrameModel: a_input must be 'view' or 'template', got {a_input!r}")
+        self._check_template_frame(template_frame, a_input)
         if template_points < 6:
             raise ValueError(f"RevolutionFrameModel: template_points must be >= 6, got {template_points}")
         self.feature_dim = int(feature_dim)
@@ -93,17 +108,43 @@ class RevolutionFrameModel(CrossPoseModel):
         self._config = dict(feature_dim=self.feature_dim, inner=inner, inner_kwargs=inner_kwargs,
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
         self.position, self.train_search, self.a_input = position, train_search, a_input
+        self.template_frame = template_frame
         # the options' keys only where they differ from the first version (whose checkpoints have none of them)
         self._config.update({k: v for k, v, first in (("position", position, "keep"),
                                                       ("train_search", train_search, "exact"),
                                                       ("a_input", a_input, "view"),
-                                                      ("template_points", int(template_points), 256)) if v != first})
+                                                      ("template_points", int(template_points), 256),
+                                                      ("template_frame", template_frame, "view")) if v != first})
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
         self.register_buffer("template_points_a", torch.zeros(0, int(template_points), 3), persistent=keep)
         self.register_buffer("template_feats_a", torch.zeros(0, int(template_points), self.feature_dim),
                              persistent=keep)
+        # per template (K, 4, 4): from its frame as the inner model saw it (its view's) to the frame its later
+        # views give, G_view · G_views⁻¹ (the identity where there are none or with "view")
+        self.register_buffer("template_correction", torch.zeros(0, 4, 4), persistent=keep)
+
+    #: only the templates kept for prediction depend on it (:meth:`set_prediction_kwargs`)
+    prediction_kwargs = ("template_frame",)
+
+    @staticmethod
+    def _check_template_frame(template_frame: str, a_input: str) -> None:
+        if template_frame not in ("view", "views"):
+            raise ValueError(f"RevolutionFrameModel: template_frame must be 'view' or 'views', got {template_frame!r}")
+        if template_frame == "views" and a_input != "template":
+            raise ValueError("RevolutionFrameModel: template_frame='views' needs a_input='template' (only a template "
+                             "has later views)")
+
+    def set_prediction_kwargs(self, **kwargs: Any) -> None:
+        """Sets ``template_frame`` on a trained model (observe its training pairs again afterwards)."""
+        super().set_prediction_kwargs(**{k: v for k, v in kwargs.items() if k not in self.prediction_kwargs})
+        if "template_frame" in kwargs:
+            self._check_template_frame(kwargs["template_frame"], self.a_input)
+            self.template_frame = kwargs["template_frame"]
+            self._config.pop("template_frame", None)
+            if self.template_frame != "view":
+                self._config["template_frame"] = self.template_frame
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -113,15 +154,22 @@ class RevolutionFrameModel(CrossPoseModel):
         return {**self._config, "inner_kwargs": dict(self._config["inner_kwargs"])}
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        # a checkpoint's templates have its own count of training pairs: take their shape before loading
-        for name in ("template_points_a", "template_feats_a"):
+        # a checkpoint's templates have its own count of training pairs: take their shape before loading; one
+        # written before the templates had corrections gets the identity for each
+        key = prefix + "template_correction"
+        if self.a_input == "template" and key not in state_dict and prefix + "template_points_a" in state_dict:
+            K = len(state_dict[prefix + "template_points_a"])
+            state_dict[key] = torch.eye(4, dtype=self.template_correction.dtype).repeat(K, 1, 1)
+        for name in ("template_points_a", "template_feats_a", "template_correction"):
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name]))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
-    def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor]) -> None:
+    def observe_training_pairs(self, points_a: list[torch.Tensor], feats_a: list[torch.Tensor],
+                               later_a: list[torch.Tensor | None] | None = None) -> None:
         """Keeps each training pair's A (``template_points`` evenly spaced rows), turned into its frame, as the
-        templates of ``a_input="template"`` (nothing for ``"view"``)."""
+        templates of ``a_input="template"`` (nothing for ``"view"``); with ``template_frame="views"`` also each
+        template's :meth:`views_correction` from its ``later_a`` (the identity for a pair without)."""
         if self.a_input != "template" or not points_a:
             return
         n = self.template_points_a.shape[1]
@@ -133,6 +181,36 @@ class RevolutionFrameModel(CrossPoseModel):
             G = self._frame_turn(p, fast=False)
         self.template_points_a = p @ G[:, :3, :3].transpose(1, 2) + G[:, :3, 3][:, None]
         self.template_feats_a = f
+        C = torch.eye(4, dtype=ref.dtype, device=ref.device).repeat(len(points_a), 1, 1)
+        if self.template_frame == "views":
+            for k, more in enumerate(later_a or []):
+                if more is not None and len(more) >= n:
+                    r = torch.linspace(0, len(more) - 1, n, device=more.device).round().long()
+                    C[k] = self.views_correction(p[k], G[k], more[r].to(ref.device, ref.dtype))
+        self.template_correction = C
+
+    def views_correction(self, view: torch.Tensor, G_view: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
+        """(4, 4) ``G_view · G_views⁻¹``: from a template's frame as its view ``view`` (N, 3) gives it
+        (``G_view`` (4, 4), :meth:`turn_of_a`'s) to the frame of the view and ``later`` (K, 3), more of the same A
+        in the same placement, together: their frame's axes (a handle hidden in the view shows in the later one)
+        about the view's origin, the axis turned to the view's side; the identity when the two together show no
+        handle."""
+        both = torch.cat([view, later])[None]
+        with torch.no_grad():
+            normals = local_normals(both, self._config["normals_k"], self._config["normals_pool"])
+            F, _, info = revolution_frame(both, normals, levels=self._config["levels"])
+        if not bool(info["handle"][0]):
+            return torch.eye(4, dtype=G_view.dtype, device=G_view.device)
+        F = F[0].to(G_view.dtype)
+        if float(F[2] @ G_view[2, :3]) < 0:  # z (and y) to the view's side of the axis: a half-turn about x
+            F = F * torch.tensor([1.0, -1.0, -1.0], dtype=F.dtype, device=F.device)[:, None]
+        R_view = G_view[:3, :3]
+        # the point G_view puts at the origin (the view's frame origin, or for "keep" its centroid's turn)
+        fixed = -(R_view.T @ G_view[:3, 3]) if self.position == "frame" else view.mean(0).to(G_view.dtype)
+        G_views = torch.eye(4, dtype=G_view.dtype, device=G_view.device)
+        G_views[:3, :3] = F
+        G_views[:3, 3] = G_view[:3, :3] @ fixed + G_view[:3, 3] - F @ fixed
+        return G_view @ torch.linalg.inv(G_views)
 
     def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> torch.Tensor:
         with torch.no_grad():
@@ -153,10 +231,21 @@ class RevolutionFrameModel(CrossPoseModel):
         (``position="frame"``: moved into it, its origin onto the origin)."""
         return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")
 
+    def corrections(self) -> torch.Tensor:
+        """(K, 4, 4) :attr:`template_correction`, the identity for a template without one (an older
+        checkpoint's)."""
+        K, C = len(self.template_points_a), self.template_correction
+        if len(C) == K:
+            return C
+        return torch.eye(4, dtype=self.template_points_a.dtype, device=self.template_points_a.device).repeat(K, 1, 1)
+
     def nearest_template(self, turned_a: torch.Tensor) -> torch.Tensor:
         """(B,) index of the template nearest each view already in its frame (B, N, 3): the mean distance from
-        the view's points to the template's nearest point."""
-        d = torch.cdist(turned_a.to(self.template_points_a.dtype)[:, None], self.template_points_a[None])
+        the view's points to the template's nearest point, each template in its own frame (its correction's
+        inverse applied)."""
+        C_inv = torch.linalg.inv(self.corrections())
+        templates = self.template_points_a @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
+        d = torch.cdist(turned_a.to(templates.dtype)[:, None], templates[None])
         return d.amin(-1).mean(-1).argmin(-1)  # (B, K, N, T) → (B,)
 
     def forward(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
@@ -170,10 +259,14 @@ class RevolutionFrameModel(CrossPoseModel):
             k = self.nearest_template(turned_a)
             ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
             out = self.inner(ta, tf, points_b, feats_b)
-            T_pred = out.T_pred @ G
+            C = self.corrections()[k].to(points_a.dtype)
+            T_pred = out.T_pred @ C @ G
             # where A's own points go is where the template's pose carries them
             virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
-            return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(out.virtual_b - t[:, None]) @ R,
+            # the inner model's Ṽ^B is on the template as it saw it: C⁻¹ into its own frame, then G⁻¹
+            C_inv = torch.linalg.inv(C)
+            virtual_b = out.virtual_b @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
+            return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(virtual_b - t[:, None]) @ R,
                                    weights_a=None, weights_b=out.weights_b)
         out = self.inner(turned_a, feats_a, points_b, feats_b)
         virtual_b = (out.virtual_b - t[:, None]) @ R  # G⁻¹: back into A's given frame
