@@ -123,13 +123,14 @@ class BenchConfig:
         """Everything a (method, shots, seed) result depends on besides shots and seed: what its training
         depends on (:meth:`train_key`) and the test-time settings."""
         p = self.profile
+        prediction = self.model_kwargs(method)[1]
         return {
             **self.train_key(method),
             "matcher": (None if self.region_source(method) in ("oracle", "whole")
                         else [p.part_matcher, p.part_matcher_kwargs, p.backbone]),
             "novel_roi": self.region_source(method), "refine": self.refine, "reestimate": self.rounds(method),
             "test_pairs": self.test_indices(),
-            **({"prediction_kwargs": self.model_kwargs(method)[1]} if self.model_kwargs(method)[1] else {}),  # likewise
+            **({"prediction_kwargs": prediction} if prediction else {}),  # absent when none: earlier records stay valid
             **({"yaws": self.yaws_for(method)} if self.yaws_for(method) != 1 else {}),  # absent when off: earlier
             # records stay valid
             **({"max_points": self.max_points} if self.max_points is not None else {}),  # likewise

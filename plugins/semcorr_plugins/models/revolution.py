@@ -209,7 +209,7 @@ class RevolutionFrameModel(CrossPoseModel):
         fixed = -(R_view.T @ G_view[:3, 3]) if self.position == "frame" else view.mean(0).to(G_view.dtype)
         G_views = torch.eye(4, dtype=G_view.dtype, device=G_view.device)
         G_views[:3, :3] = F
-        G_views[:3, 3] = G_view[:3, :3] @ fixed + G_view[:3, 3] - F @ fixed
+        G_views[:3, 3] = R_view @ fixed + G_view[:3, 3] - F @ fixed
         return G_view @ torch.linalg.inv(G_views)
 
     def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> torch.Tensor:
@@ -231,19 +231,11 @@ class RevolutionFrameModel(CrossPoseModel):
         (``position="frame"``: moved into it, its origin onto the origin)."""
         return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")
 
-    def corrections(self) -> torch.Tensor:
-        """(K, 4, 4) :attr:`template_correction`, the identity for a template without one (an older
-        checkpoint's)."""
-        K, C = len(self.template_points_a), self.template_correction
-        if len(C) == K:
-            return C
-        return torch.eye(4, dtype=self.template_points_a.dtype, device=self.template_points_a.device).repeat(K, 1, 1)
-
     def nearest_template(self, turned_a: torch.Tensor) -> torch.Tensor:
         """(B,) index of the template nearest each view already in its frame (B, N, 3): the mean distance from
         the view's points to the template's nearest point, each template in its own frame (its correction's
         inverse applied)."""
-        C_inv = torch.linalg.inv(self.corrections())
+        C_inv = torch.linalg.inv(self.template_correction)
         templates = self.template_points_a @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
         d = torch.cdist(turned_a.to(templates.dtype)[:, None], templates[None])
         return d.amin(-1).mean(-1).argmin(-1)  # (B, K, N, T) → (B,)
@@ -259,7 +251,7 @@ class RevolutionFrameModel(CrossPoseModel):
             k = self.nearest_template(turned_a)
             ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
             out = self.inner(ta, tf, points_b, feats_b)
-            C = self.corrections()[k].to(points_a.dtype)
+            C = self.template_correction[k].to(points_a.dtype)
             T_pred = out.T_pred @ C @ G
             # where A's own points go is where the template's pose carries them
             virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
