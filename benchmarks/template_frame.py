@@ -71,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     from semcorr.bench.methods import METHODS
     from semcorr.bench.run import load_checkpoint, progress_display, run_one
     from semcorr.bench.workspace import Workspace
+    from semcorr.geometry import rotation_error_deg
 
     cfg, _ = parse(bench[0], bench[1:] + ["--out", str(ns.run), "--methods", ns.method])
     cfg.n_pictures = 0  # the run's pictures stay as they are
@@ -105,16 +106,16 @@ def main(argv: list[str] | None = None) -> int:
                     C = model.template_correction[k].double()
                     pa = torch.as_tensor(pair.points_a, dtype=torch.float32)[None]
                     pb = torch.as_tensor(pair.points_b, dtype=torch.float32)[None]
-                    _, _, (_, R_up) = module._normalise(pa, pb, module._up(pair.up, 1))
+                    pa_n, _, (_, R_up) = module._normalise(pa, pb, module._up(pair.up, 1))  # as observe_pairs
                     n = model.template_points_a.shape[1]
-                    rows_k = torch.linspace(0, len(pair.points_a) - 1, n).round().long()
-                    pa_n, _, _ = module._normalise(pa[:, rows_k], pb, module._up(pair.up, 1))
+                    rows_k = torch.linspace(0, len(pair.points_a) - 1, n).round().long()  # as the template's rows
                     with torch.no_grad():
-                        G_view = model.eval()._frame_turn(pa_n.to(model.template_points_a.dtype), fast=False)[0].double()
+                        G_view = model.eval()._frame_turn(pa_n[:, rows_k].to(model.template_points_a.dtype),
+                                                          fast=False)[0].double()
                     G_views = torch.linalg.inv(C) @ G_view
                     T_cam = ws.demo(i).poses_a[0]
                     R_n = R_up[0].double().numpy()
-                    angle = float(np.degrees(np.arccos(np.clip((torch.trace(C[:3, :3]).item() - 1) / 2, -1, 1))))
+                    angle = float(rotation_error_deg(C[None], torch.eye(4, dtype=C.dtype)[None])[0])
                     templates.append({"demo": i, "later_points": 0 if pair.later_a is None else len(pair.later_a),
                                       "correction_deg": round(angle, 1),
                                       "handle_error_view_deg": round(_handle_error_deg(G_view.numpy(), T_cam, R_n), 1),

@@ -78,14 +78,11 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         for pair in pairs:
             pa = torch.as_tensor(pair.points_a, dtype=torch.float32, device=self.device)[None]
             pb = torch.as_tensor(pair.points_b, dtype=torch.float32, device=self.device)[None]
-            pa_n, _, (centre, R_up) = self._normalise(pa, pb, self._up(pair.up, 1))
+            pa_n, _, frame = self._normalise(pa, pb, self._up(pair.up, 1))
             points.append(pa_n[0])
             feats.append(torch.as_tensor(pair.feats_a, dtype=torch.float32, device=self.device))
-            if pair.later_a is None:
-                later.append(None)
-            else:  # the same normalisation as A's points (B's centroid, the up frame, the length scale)
-                pl = torch.as_tensor(pair.later_a, dtype=torch.float32, device=self.device)[None]
-                later.append(((pl - centre) @ R_up.transpose(1, 2) / self.hparams.length_scale)[0])
+            later.append(None if pair.later_a is None else self._in_frame(  # normalised as A's points are
+                torch.as_tensor(pair.later_a, dtype=torch.float32, device=self.device)[None], frame)[0])
         self.model.observe_training_pairs(points, feats, later_a=later)
 
     # ------------------------------------------------------------------ steps

@@ -68,13 +68,18 @@ class CrossPoseFrames:
         centroid, R_up (B, 3, 3) turns ``up`` onto +z (and, with ``yaw_frame="layout"``, A's centroid onto
         the +x side of the x–z plane through c)."""
         centre = points_b.mean(dim=1, keepdim=True)
-        s = self.hparams.length_scale
         R_up = rotation_to_z(up.to(points_a.dtype))
         if self.hparams.yaw_frame == "layout":
             a_from_b = ((points_a.mean(dim=1, keepdim=True) - centre) @ R_up.transpose(1, 2)).squeeze(1)
             R_up = yaw_to_x(a_from_b) @ R_up
-        return ((points_a - centre) @ R_up.transpose(1, 2) / s, (points_b - centre) @ R_up.transpose(1, 2) / s,
-                (centre, R_up))
+        frame = (centre, R_up)
+        return self._in_frame(points_a, frame), self._in_frame(points_b, frame), frame
+
+    def _in_frame(self, points: torch.Tensor, frame) -> torch.Tensor:
+        """(B, K, 3) metres → the normalised frame ``frame = (c, R_up)`` of :meth:`_normalise`:
+        ``R_up (p - c) / s``."""
+        centre, R_up = frame
+        return (points - centre) @ R_up.transpose(1, 2) / self.hparams.length_scale
 
     def _up(self, up, batch: int) -> torch.Tensor:
         """(batch, 3) float32 up directions on the module's device from (3,) / (batch, 3) numpy or torch
