@@ -727,9 +727,10 @@ def test_part_matcher_kwargs_reach_the_matcher_key_only_and_bad_ones_are_clear_e
 
 @pytest.mark.slow
 def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pairs_again(tmp_path, monkeypatch):
-    """``semcorr_rev``'s ``template_frame`` changes only the templates kept for prediction: it is not part of the
-    training key, so a run with the other value evaluates the same checkpoint again, its training pair observed
-    again with the new value (the record says which), instead of training again."""
+    """``semcorr_rev``'s ``template_frame`` and ``anchor`` change only prediction (the templates kept, the point
+    their pose carries over): they are not part of the training key, so a run with other values evaluates the same
+    checkpoint again, its training pair observed again with the new values (the record says which), instead of
+    training again."""
     import torch
 
     from semcorr.bench.command import parse
@@ -741,7 +742,7 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     original = CrossPoseModule.observe_pairs
 
     def spy(self, pairs):
-        observed.append((self.model.template_frame, [p.later_a is not None for p in pairs]))
+        observed.append((self.model.template_frame, self.model.anchor, [p.later_a is not None for p in pairs]))
         return original(self, pairs)
 
     monkeypatch.setattr(CrossPoseModule, "observe_pairs", spy)
@@ -749,24 +750,26 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     out = tmp_path / "rack"
     cfg, _ = parse("mug-rack", ["--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods", "semcorr-rev-whole",
                                 "--out", str(out)])
-    assert cfg.model_kwargs("semcorr-rev-whole")[1] == {"template_frame": "views"}
+    assert cfg.model_kwargs("semcorr-rev-whole")[1] == {"anchor": "contact", "template_frame": "views"}
+    first_kwargs = {"anchor": "origin", "template_frame": "view"}
     view = replace(cfg, profile=replace(cfg.profile, model_kwargs={
-        **cfg.profile.model_kwargs, "semcorr_rev": {**cfg.profile.model_kwargs["semcorr_rev"], "template_frame": "view"}}))
+        **cfg.profile.model_kwargs, "semcorr_rev": {**cfg.profile.model_kwargs["semcorr_rev"], **first_kwargs}}))
     assert view.train_key("semcorr-rev-whole") == cfg.train_key("semcorr-rev-whole")
     assert view.run_key("semcorr-rev-whole") != cfg.run_key("semcorr-rev-whole")
     run_bench(view, out)
     record_path = out / "runs" / "semcorr-rev-whole" / "shots1" / "seed0.json"
     first = json.loads(record_path.read_text())
-    assert first["config"]["prediction_kwargs"] == {"template_frame": "view"} and not first["checkpoint_reused"]
-    assert observed == [("view", [True])]  # the fit's: the whole-object pair carries its interaction view
+    assert first["config"]["prediction_kwargs"] == first_kwargs and not first["checkpoint_reused"]
+    assert observed == [("view", "origin", [True])]  # the fit's: the whole-object pair carries its interaction view
     ckpt = record_path.with_suffix("") / "model.ckpt"
     mtime = ckpt.stat().st_mtime_ns
     results = run_bench(cfg, out)
     assert results["runs"] == {"trained": 0, "checkpoints_reused": 1, "resumed": 0}
     again = json.loads(record_path.read_text())
-    assert again["checkpoint_reused"] and again["config"]["prediction_kwargs"] == {"template_frame": "views"}
+    assert again["checkpoint_reused"] and again["config"]["prediction_kwargs"] == {"anchor": "contact",
+                                                                                   "template_frame": "views"}
     assert again["train_seconds"] == first["train_seconds"] and ckpt.stat().st_mtime_ns == mtime
-    assert observed[1:] == [("views", [True])]  # observed again, with the run's value
+    assert observed[1:] == [("views", "contact", [True])]  # observed again, with the run's values
     module = load_checkpoint(ckpt)  # as trained: the view's frame, its template's correction the identity
-    assert module.model.template_frame == "view"
+    assert module.model.template_frame == "view" and module.model.anchor == "origin"
     torch.testing.assert_close(module.model.template_correction, torch.eye(4)[None])

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
 import semcorr_plugins.models.revolution as rev_module
+from semcorr.contracts.model import CrossPoseOutput
 from semcorr.geometry import geodesic_distance
 from semcorr.registry import create_model, list_models
 from semcorr_plugins.models.revolution import RevolutionFrameModel
@@ -333,3 +336,90 @@ def test_without_a_later_view_or_its_handle_the_template_keeps_its_view_frame():
         create_model("semcorr_rev", feature_dim=0, a_input="template", template_frame="all")
     with pytest.raises(ValueError, match="needs a_input='template'"):
         create_model("semcorr_rev", feature_dim=0, template_frame="views")
+
+
+class _Stay(torch.nn.Module):
+    """An inner cross-pose model that leaves A where it is given (the identity)."""
+
+    def forward(self, pa, fa, pb, fb):
+        eye = torch.eye(4, dtype=pa.dtype).repeat(len(pa), 1, 1)
+        return CrossPoseOutput(T_pred=eye, virtual_a=pa, virtual_b=pb, weights_a=None, weights_b=None)
+
+
+def test_the_contact_anchor_puts_a_taller_mugs_matching_point_where_the_templates_contact_went():
+    """``anchor="contact"``: a new mug 1.3× the template's height is placed so that its point at the template's
+    contact (the mean of the template's points nearest B at its pose), at the same fraction of its height, lands
+    where that contact went. With B just above the template's rim the contact is the rim, and the frame's origin,
+    which carries the middle over instead, misses it by about half the difference in height. Exact under any motion
+    of A; a prediction-only argument, set on a trained model."""
+    M0, M1 = _rigid(4), _rigid(6)
+    body = torch.as_tensor(vessel_view(_azimuth(30), seed=1)[:300])
+    template = _move(body, M0)
+    tall = torch.tensor([1.0, 1.0, 1.3], dtype=torch.float64)
+    new = _move(body * tall, M1)[None]  # the same view of a mug 1.3× taller
+    _, pb = _pair()
+    f0, fb = torch.zeros(1, 300, 0, dtype=torch.float64), torch.zeros(1, pb.shape[1], 0, dtype=torch.float64)
+    by_origin = _model(**TEMPLATE)
+    by_contact = _model(**TEMPLATE, anchor="contact", anchor_points=8)
+    with torch.no_grad():
+        for model in (by_origin, by_contact):
+            model.observe_training_pairs([template], [torch.zeros(300, 0)])
+        # the inner model as built: wherever it puts the template, the matching point follows the contact
+        T_demo = by_origin(template[None], f0, pb, fb).T_pred[0]  # the template's own pose (the inner model's)
+        rows = torch.linspace(0, 299, 256).round().long()
+        nearest = torch.cdist(_move(template[rows], T_demo), pb[0]).amin(-1).topk(8, largest=False).indices
+        goal = _move(template[rows][nearest].mean(0), T_demo)
+        match = _move(body[rows][nearest].mean(0) * tall, M1)  # the contact's point on the new mug
+        assert float((_move(match, by_contact(new, f0, pb, fb).T_pred[0]) - goal).norm()) < 0.002
+        # the template's own view: the shift vanishes
+        torch.testing.assert_close(by_contact(template[None], f0, pb, fb).T_pred, T_demo[None], atol=1e-3, rtol=0)
+    _assert_follows_a(by_contact, new, pb)
+    turned = by_contact.template_points_a[0]
+    above_rim = turned[turned[:, 2] > turned[:, 2].max() - 0.003] + torch.tensor([0.0, 0.0, 0.01], dtype=torch.float64)
+    on_rim = body[:, 2] > body[:, 2].max() - 0.003
+    rim_goal = _move(template[on_rim], by_origin.turn_of_a(template[None])[0]).mean(0)  # where the inner model left it
+    stays = [copy.deepcopy(m) for m in (by_origin, by_contact)]
+    for model in stays:
+        model.inner = _Stay()
+    with torch.no_grad():
+        rim_miss = [float((_move(new[0, on_rim], m(new, f0, above_rim[None], fb[:, :len(above_rim)]).T_pred[0]).mean(0)
+                           - rim_goal).norm()) for m in stays]
+    assert rim_miss[1] < 0.002
+    assert rim_miss[0] > 0.01  # half of 0.3 × 9 cm
+    by_origin.set_prediction_kwargs(anchor="contact", anchor_points=8)
+    assert by_origin.config()["anchor"] == "contact" and by_origin.config()["anchor_points"] == 8
+    with torch.no_grad():
+        torch.testing.assert_close(by_origin(new, f0, pb, fb).T_pred, by_contact(new, f0, pb, fb).T_pred)
+    with pytest.raises(ValueError, match="anchor must be"):
+        create_model("semcorr_rev", feature_dim=0, **TEMPLATE, anchor="rim")
+    with pytest.raises(ValueError, match="needs a_input='template' and position='frame'"):
+        create_model("semcorr_rev", feature_dim=0, anchor="contact")
+    with pytest.raises(ValueError, match="anchor_points"):
+        by_origin.set_prediction_kwargs(anchor_points=0)
+
+
+def test_the_contacts_match_scales_with_the_body_within_it_and_keeps_its_reach_beyond_it():
+    """``contact_shift`` on two upright cylinders in their frames (radii 4 and 3 cm, heights 10 and 20 cm): a contact
+    at 2 cm from the axis (within the body) is matched at 1.5 cm, one at 6 cm (a handle) at 5 cm, each at the same
+    fraction of the height; B is one point beside the contact."""
+    g = torch.Generator().manual_seed(0)
+
+    def cylinder(radius, height, n=2000):
+        t, z = torch.rand(n, generator=g, dtype=torch.float64) * 6.283, torch.rand(n, generator=g, dtype=torch.float64)
+        return torch.stack([radius * t.cos(), radius * t.sin(), (z - 0.5) * height], -1)
+
+    model = _model(**TEMPLATE, anchor="contact", anchor_points=1)
+    eye = torch.eye(4, dtype=torch.float64)[None]
+    new = cylinder(0.03, 0.2)[None]
+    for contact, expected_rho in ((torch.tensor([0.02, 0.0, 0.025]), 0.015), (torch.tensor([0.0, 0.06, 0.025]), 0.05)):
+        contact = contact.double()
+        template = torch.cat([cylinder(0.04, 0.1), contact[None]])[None]
+        b = (contact * 1.001)[None, None]  # nearest to the contact
+        s = model.contact_shift(template, eye, eye, new, b)[0]
+        match = contact - s
+        lo, hi = torch.quantile(template[0, :, 2], torch.tensor([0.02, 0.98], dtype=torch.float64))
+        fraction = (contact[2] - lo) / (hi - lo)
+        lo_n, hi_n = torch.quantile(new[0, :, 2], torch.tensor([0.02, 0.98], dtype=torch.float64))
+        assert abs(float(match[:2].norm()) - expected_rho) < 5e-4
+        assert abs(float(torch.nn.functional.cosine_similarity(match[:2], contact[:2], dim=0)) - 1) < 1e-9
+        torch.testing.assert_close(match[2], lo_n + fraction * (hi_n - lo_n))

@@ -49,9 +49,10 @@ class CrossPoseModel(Contract, nn.Module, ABC):
 
     kind: ClassVar[str] = "model"
     se3_equivariant: ClassVar[bool] = False
-    #: keyword arguments that change only what the model keeps from its training pairs for prediction
-    #: (:meth:`observe_training_pairs`), never its training: a checkpoint trained with other values serves once
-    #: they are set (:meth:`set_prediction_kwargs`) and its training pairs observed again (the bench does so)
+    #: keyword arguments that change only prediction (what the model keeps from its training pairs,
+    #: :meth:`observe_training_pairs`, or how it predicts from them), never its training: a checkpoint trained with
+    #: other values serves once they are set (:meth:`set_prediction_kwargs`) and its training pairs observed again
+    #: (the bench does so)
     prediction_kwargs: ClassVar[tuple[str, ...]] = ()
 
     feature_dim: int

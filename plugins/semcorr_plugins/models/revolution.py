@@ -44,6 +44,17 @@ its axes, about the view's origin (the point every view's frame is measured from
 view's side. The inner model still gets the template as its view's frame put it (what it was trained on); the
 correction ``C = G_view · G_views⁻¹`` between the two frames goes between the inner model's transform and the new
 view's frame, ``T = T' C G``, so a new view whose frame is right is carried over as the mug the template really is.
+
+**Which point of A the pose carries over.** ``anchor="origin"``: the frame's origin (the axis's point halfway up
+the view): the new mug's middle goes where the template's middle went. A new mug of another height or width then
+has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts its mouth about 1 cm off.
+``anchor="contact"``: the point of the template where it meets B at the inner model's pose (the mean of its
+``anchor_points`` points nearest B's there), found again on the new mug at the same fraction of its height along
+the axis and, across it, at the same fraction of its radius (within the body: a rim) or as far beyond its body
+(outside: a handle), and put where the template's went: ``T = T' C S G`` with
+``S`` the shift between the two, in the frame. The heights are the views' extents along the axis (the
+``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the axis. The
+shift is measured in the frame, so the exactness under motions of A is unchanged.
 """
 
 from __future__ import annotations
@@ -80,13 +91,18 @@ class RevolutionFrameModel(CrossPoseModel):
     training view, as every view's) or ``"views"`` (its turn from that view together with the more of A its
     demonstration's later frames saw, ``later_a`` of
     :meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`, at least ``template_points`` of
-    them, where the two together show the handle; the origin stays the view's; see the module's docstring)."""
+    them, where the two together show the handle; the origin stays the view's; see the module's docstring).
+    ``anchor``: which point of A the template's pose carries over, ``"origin"`` (the frame's origin) or
+    ``"contact"`` (where the template meets B, found again on the new mug by its height and radius, the mean of
+    the template's ``anchor_points`` points nearest B; needs ``a_input="template"`` and ``position="frame"``; see
+    the module's docstring)."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
                  position: Literal["keep", "frame"] = "keep", train_search: Literal["exact", "fast"] = "exact",
                  a_input: Literal["view", "template"] = "view", template_points: int = 256,
-                 template_frame: Literal["view", "views"] = "view") -> None:
+                 template_frame: Literal["view", "views"] = "view", anchor: Literal["origin", "contact"] = "origin",
+                 anchor_points: int = 16) -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -100,6 +116,7 @@ class RevolutionFrameModel(CrossPoseModel):
         if a_input not in ("view", "template"):
             raise ValueError(f"RevolutionFrameModel: a_input must be 'view' or 'template', got {a_input!r}")
         self._check_template_frame(template_frame, a_input)
+        self._check_anchor(anchor, anchor_points, a_input, position)
         if template_points < 6:
             raise ValueError(f"RevolutionFrameModel: template_points must be >= 6, got {template_points}")
         self.feature_dim = int(feature_dim)
@@ -108,13 +125,15 @@ class RevolutionFrameModel(CrossPoseModel):
         self._config = dict(feature_dim=self.feature_dim, inner=inner, inner_kwargs=inner_kwargs,
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
         self.position, self.train_search, self.a_input = position, train_search, a_input
-        self.template_frame = template_frame
+        self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
         # the options' keys only where they differ from the first version (whose checkpoints have none of them)
         self._config.update({k: v for k, v, first in (("position", position, "keep"),
                                                       ("train_search", train_search, "exact"),
                                                       ("a_input", a_input, "view"),
                                                       ("template_points", int(template_points), 256),
-                                                      ("template_frame", template_frame, "view")) if v != first})
+                                                      ("template_frame", template_frame, "view"),
+                                                      ("anchor", anchor, "origin"),
+                                                      ("anchor_points", int(anchor_points), 16)) if v != first})
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -125,8 +144,9 @@ class RevolutionFrameModel(CrossPoseModel):
         # views give, G_view · G_views⁻¹ (the identity where there are none or with "view")
         self.register_buffer("template_correction", torch.zeros(0, 4, 4), persistent=keep)
 
-    #: only the templates kept for prediction depend on it (:meth:`set_prediction_kwargs`)
-    prediction_kwargs = ("template_frame",)
+    #: only the templates kept for prediction and how they are carried over depend on them
+    #: (:meth:`set_prediction_kwargs`)
+    prediction_kwargs = ("template_frame", "anchor", "anchor_points")
 
     @staticmethod
     def _check_template_frame(template_frame: str, a_input: str) -> None:
@@ -136,15 +156,31 @@ class RevolutionFrameModel(CrossPoseModel):
             raise ValueError("RevolutionFrameModel: template_frame='views' needs a_input='template' (only a template "
                              "has later views)")
 
+    @staticmethod
+    def _check_anchor(anchor: str, anchor_points: int, a_input: str, position: str) -> None:
+        if anchor not in ("origin", "contact"):
+            raise ValueError(f"RevolutionFrameModel: anchor must be 'origin' or 'contact', got {anchor!r}")
+        if isinstance(anchor_points, bool) or not isinstance(anchor_points, int) or anchor_points < 1:
+            raise ValueError(f"RevolutionFrameModel: anchor_points must be an int >= 1, got {anchor_points!r}")
+        if anchor == "contact" and (a_input != "template" or position != "frame"):
+            raise ValueError("RevolutionFrameModel: anchor='contact' needs a_input='template' and position='frame' "
+                             f"(got {a_input!r} and {position!r}): the contact is the template's, measured on the axis")
+
     def set_prediction_kwargs(self, **kwargs: Any) -> None:
-        """Sets ``template_frame`` on a trained model (observe its training pairs again afterwards)."""
+        """Sets ``template_frame``, ``anchor`` or ``anchor_points`` on a trained model (observe its training pairs
+        again afterwards)."""
         super().set_prediction_kwargs(**{k: v for k, v in kwargs.items() if k not in self.prediction_kwargs})
         if "template_frame" in kwargs:
             self._check_template_frame(kwargs["template_frame"], self.a_input)
-            self.template_frame = kwargs["template_frame"]
-            self._config.pop("template_frame", None)
-            if self.template_frame != "view":
-                self._config["template_frame"] = self.template_frame
+        anchor, anchor_points = kwargs.get("anchor", self.anchor), kwargs.get("anchor_points", self.anchor_points)
+        self._check_anchor(anchor, anchor_points, self.a_input, self.position)
+        self.template_frame = kwargs.get("template_frame", self.template_frame)
+        self.anchor, self.anchor_points = anchor, int(anchor_points)
+        for key, value, first in (("template_frame", self.template_frame, "view"), ("anchor", self.anchor, "origin"),
+                                  ("anchor_points", self.anchor_points, 16)):
+            self._config.pop(key, None)
+            if value != first:
+                self._config[key] = value
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -240,6 +276,39 @@ class RevolutionFrameModel(CrossPoseModel):
         d = torch.cdist(turned_a.to(templates.dtype)[:, None], templates[None])
         return d.amin(-1).mean(-1).argmin(-1)  # (B, K, N, T) → (B,)
 
+    def contact_shift(self, template: torch.Tensor, T_template: torch.Tensor, C_inv: torch.Tensor,
+                      turned_a: torch.Tensor, points_b: torch.Tensor, extent_quantile: float = 0.02) -> torch.Tensor:
+        """(B, 3) ``s`` of ``anchor="contact"``: from the new view's point that matches the template's contact to the
+        template's contact, in the frame. ``template`` (B, T, 3): the template as the inner model saw it, posed by
+        it at ``T_template`` (B, 4, 4); ``C_inv`` (B, 4, 4) into the template's own frame; ``turned_a`` (B, N, 3):
+        the new view in its frame (origin on the axis, z along it); ``points_b`` (B, M, 3).
+
+        The contact ``c``: the mean, in the template's frame, of its ``anchor_points`` points nearest B at its pose.
+        Its match on the new view: its height at the same fraction between the ends of the view along the axis
+        (``extent_quantile`` quantiles) as ``c``'s between the template's; across the axis in ``c``'s direction,
+        at its distance from the axis scaled by the ratio of the bodies' radii (the median distances of the points
+        from the axis) where ``c`` lies within the template's body (a rim), and as far beyond the new body's radius
+        as ``c`` lies beyond the template's where it lies outside (a handle: mugs of other widths have handles
+        of about the same reach)."""
+        posed = template @ T_template[:, :3, :3].transpose(1, 2) + T_template[:, :3, 3][:, None]
+        near = torch.cdist(posed, points_b.to(posed.dtype)).amin(-1)  # (B, T)
+        idx = near.topk(min(self.anchor_points, near.shape[1]), dim=1, largest=False).indices
+        own = template @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]  # in the template's own frame
+        contact = own.gather(1, idx[..., None].expand(-1, -1, 3)).mean(1)  # (B, 3)
+        q = torch.tensor([extent_quantile, 1.0 - extent_quantile], dtype=own.dtype, device=own.device)
+        lo_t, hi_t = torch.quantile(own[..., 2], q, dim=1)  # (B,) each
+        lo_n, hi_n = torch.quantile(turned_a[..., 2].to(own.dtype), q, dim=1)
+        r_t = own[..., :2].norm(dim=-1).median(dim=1).values
+        r_n = turned_a[..., :2].to(own.dtype).norm(dim=-1).median(dim=1).values
+        eps = 1e-9
+        fraction = (contact[:, 2] - lo_t) / (hi_t - lo_t).clamp_min(eps)
+        rho = contact[:, :2].norm(dim=-1)
+        # within the body scaled with it (a rim); beyond it, as far out from the new body (a handle's reach)
+        rho_n = torch.where(rho <= r_t, rho * r_n / r_t.clamp_min(eps), r_n + (rho - r_t))
+        match = torch.cat([contact[:, :2] * (rho_n / rho.clamp_min(eps))[:, None],
+                           (lo_n + fraction * (hi_n - lo_n))[:, None]], dim=1)
+        return (contact - match).to(turned_a.dtype)
+
     def forward(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
                 feats_b: torch.Tensor) -> CrossPoseOutput:
         """See :class:`~semcorr.contracts.model.CrossPoseModel`."""
@@ -252,12 +321,16 @@ class RevolutionFrameModel(CrossPoseModel):
             ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
             out = self.inner(ta, tf, points_b, feats_b)
             C = self.template_correction[k].to(points_a.dtype)
-            T_pred = out.T_pred @ C @ G
+            C_inv = torch.linalg.inv(C)
+            S = torch.eye(4, dtype=points_a.dtype, device=points_a.device).repeat(len(k), 1, 1)
+            if self.anchor == "contact":
+                S[:, :3, 3] = self.contact_shift(ta, out.T_pred, C_inv, turned_a, points_b)
+            T_pred = out.T_pred @ C @ S @ G
             # where A's own points go is where the template's pose carries them
             virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
-            # the inner model's Ṽ^B is on the template as it saw it: C⁻¹ into its own frame, then G⁻¹
-            C_inv = torch.linalg.inv(C)
+            # the inner model's Ṽ^B is on the template as it saw it: C⁻¹ into its own frame, S⁻¹, then G⁻¹
             virtual_b = out.virtual_b @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
+            virtual_b = virtual_b - S[:, :3, 3][:, None]
             return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(virtual_b - t[:, None]) @ R,
                                    weights_a=None, weights_b=out.weights_b)
         out = self.inner(turned_a, feats_a, points_b, feats_b)
