@@ -772,4 +772,17 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     assert observed[1:] == [("views", "contact", [True])]  # observed again, with the run's values
     module = load_checkpoint(ckpt)  # as trained: the view's frame, its template's correction the identity
     assert module.model.template_frame == "view" and module.model.anchor == "origin"
+    # a run that does not name an argument predicts with the model's default, not with what the checkpoint was
+    # last observed with
+    unnamed = replace(cfg, profile=replace(cfg.profile, model_kwargs={
+        **cfg.profile.model_kwargs,
+        "semcorr_rev": {k: v for k, v in cfg.profile.model_kwargs["semcorr_rev"].items() if k != "anchor"}}))
+    other = tmp_path / "contact"
+    run_bench(cfg, other)  # a checkpoint trained with anchor="contact" (its config says so)
+    assert observed[-1] == ("views", "contact", [True])
+    results = run_bench(unnamed, other)
+    assert results["runs"]["checkpoints_reused"] == 1
+    assert observed[-1] == ("views", "origin", [True])
+    record = json.loads((other / "runs" / "semcorr-rev-whole" / "shots1" / "seed0.json").read_text())
+    assert record["config"]["prediction_kwargs"] == {"template_frame": "views"}
     torch.testing.assert_close(module.model.template_correction, torch.eye(4)[None])

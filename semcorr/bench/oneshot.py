@@ -166,6 +166,19 @@ def model_prediction_kwargs(model: str) -> tuple[str, ...]:
     return tuple(getattr(MODELS.load(model), "prediction_kwargs", ()))
 
 
+def model_prediction_defaults(model: str) -> dict[str, Any]:
+    """The defaults (its ``__init__``'s) of every prediction-only keyword argument of the registered cross-pose model
+    ``model`` (:func:`model_prediction_kwargs`): what a reused checkpoint is set to for those a run does not name,
+    whatever it was trained with."""
+    import inspect
+
+    from semcorr.registry import MODELS
+
+    cls = MODELS.load(model)
+    params = inspect.signature(cls.__init__).parameters
+    return {k: params[k].default for k in getattr(cls, "prediction_kwargs", ())}
+
+
 def model_is_se3_equivariant(model: str) -> bool:
     """Whether the registered cross-pose model ``model`` declares ``se3_equivariant`` (loads its class only)."""
     from semcorr.registry import MODELS

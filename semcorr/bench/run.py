@@ -13,7 +13,7 @@ import numpy as np
 
 from semcorr.bench.config import train_indices
 from semcorr.bench.methods import METHODS
-from semcorr.bench.oneshot import OneShotConfig, fit_pairs, observed_to_oracle_goal
+from semcorr.bench.oneshot import OneShotConfig, fit_pairs, model_prediction_defaults, observed_to_oracle_goal
 from semcorr.bench.workspace import Workspace
 from semcorr.paths import atomic_write_bytes, atomic_write_text
 
@@ -45,11 +45,12 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     def own_pairs():  # the training pairs (memoised by the Workspace; built only when needed)
         return [ws.pair(i, m.features, m.objects) for i in chosen]
 
-    prediction_kwargs = cfg.model_kwargs(method)[1]
+    # how the model predicts, as this run's arguments say; those it does not name at the model's defaults
+    prediction_kwargs = {**model_prediction_defaults(m.model), **cfg.model_kwargs(method)[1]}
     if trained is not None:  # the training pairs are not built again: only their names are recorded
         module = module if module is not None else load_checkpoint(run_dir / "model.ckpt")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
-        if prediction_kwargs:  # what the model keeps for prediction, as this run's arguments say
+        if prediction_kwargs:  # whatever the checkpoint was trained with
             module.model.set_prediction_kwargs(**prediction_kwargs)
             module.observe_pairs(own_pairs())
     else:
