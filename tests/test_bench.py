@@ -750,8 +750,8 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     out = tmp_path / "rack"
     cfg, _ = parse("mug-rack", ["--profile", "smoke", "--shots", "1", "--seeds", "1", "--methods", "semcorr-rev-whole",
                                 "--out", str(out)])
-    assert cfg.model_kwargs("semcorr-rev-whole")[1] == {"anchor": "contact", "template_frame": "views"}
-    first_kwargs = {"anchor": "origin", "template_frame": "view"}
+    assert cfg.model_kwargs("semcorr-rev-whole")[1] == {"template_frame": "views"}
+    first_kwargs = {"anchor": "contact", "template_frame": "view"}
     view = replace(cfg, profile=replace(cfg.profile, model_kwargs={
         **cfg.profile.model_kwargs, "semcorr_rev": {**cfg.profile.model_kwargs["semcorr_rev"], **first_kwargs}}))
     assert view.train_key("semcorr-rev-whole") == cfg.train_key("semcorr-rev-whole")
@@ -760,29 +760,16 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     record_path = out / "runs" / "semcorr-rev-whole" / "shots1" / "seed0.json"
     first = json.loads(record_path.read_text())
     assert first["config"]["prediction_kwargs"] == first_kwargs and not first["checkpoint_reused"]
-    assert observed == [("view", "origin", [True])]  # the fit's: the whole-object pair carries its interaction view
+    assert observed == [("view", "contact", [True])]  # the fit's: the whole-object pair carries its interaction view
     ckpt = record_path.with_suffix("") / "model.ckpt"
     mtime = ckpt.stat().st_mtime_ns
     results = run_bench(cfg, out)
     assert results["runs"] == {"trained": 0, "checkpoints_reused": 1, "resumed": 0}
     again = json.loads(record_path.read_text())
-    assert again["checkpoint_reused"] and again["config"]["prediction_kwargs"] == {"anchor": "contact",
-                                                                                   "template_frame": "views"}
+    assert again["checkpoint_reused"] and again["config"]["prediction_kwargs"] == {"template_frame": "views"}
     assert again["train_seconds"] == first["train_seconds"] and ckpt.stat().st_mtime_ns == mtime
-    assert observed[1:] == [("views", "contact", [True])]  # observed again, with the run's values
+    # observed again, with the run's values: the one it does not name at the model's default, not as trained
+    assert observed[1:] == [("views", "origin", [True])]
     module = load_checkpoint(ckpt)  # as trained: the view's frame, its template's correction the identity
-    assert module.model.template_frame == "view" and module.model.anchor == "origin"
-    # a run that does not name an argument predicts with the model's default, not with what the checkpoint was
-    # last observed with
-    unnamed = replace(cfg, profile=replace(cfg.profile, model_kwargs={
-        **cfg.profile.model_kwargs,
-        "semcorr_rev": {k: v for k, v in cfg.profile.model_kwargs["semcorr_rev"].items() if k != "anchor"}}))
-    other = tmp_path / "contact"
-    run_bench(cfg, other)  # a checkpoint trained with anchor="contact" (its config says so)
-    assert observed[-1] == ("views", "contact", [True])
-    results = run_bench(unnamed, other)
-    assert results["runs"]["checkpoints_reused"] == 1
-    assert observed[-1] == ("views", "origin", [True])
-    record = json.loads((other / "runs" / "semcorr-rev-whole" / "shots1" / "seed0.json").read_text())
-    assert record["config"]["prediction_kwargs"] == {"template_frame": "views"}
+    assert module.model.template_frame == "view" and module.model.anchor == "contact"
     torch.testing.assert_close(module.model.template_correction, torch.eye(4)[None])

@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
 import torch
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "fit_one_pair.py"
+from scripts import benchmark_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("fit_one_pair", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("fit_one_pair")
 
 
 def test_the_pair_is_seeded_and_shaped_as_documented():

@@ -3,25 +3,20 @@ across a bench run's views."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
+from scripts import benchmark_script
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "frame_across_views.py"
 SMALL = {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 4, "edge_pool": 32, "heads": 2, "ff_dim": 16,
          "residual_channels": 4}
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("frame_across_views", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("frame_across_views")
 
 
 def _module(**kwargs):
@@ -93,7 +88,6 @@ def test_the_revolution_frame_is_read_in_the_body_frame():
     assert errors["handle_in_view"] and errors["far_side"]
     summary = script.revolution_summary([errors, script.revolution_errors(pts, np.eye(3))])
     assert summary["views"] == 2 and summary["frame_within_15"] == 1 and summary["sign_right"] >= 1
-
 
 
 def test_the_frame_origin_is_read_in_the_body_frame():

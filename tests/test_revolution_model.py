@@ -398,10 +398,10 @@ def test_the_contact_anchor_puts_a_taller_mugs_matching_point_where_the_template
         by_origin.set_prediction_kwargs(anchor_points=0)
 
 
-def test_the_contacts_match_scales_with_the_body_within_it_and_keeps_its_reach_beyond_it():
+def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_beyond_it():
     """``contact_shift`` on two upright cylinders in their frames (radii 4 and 3 cm, heights 10 and 20 cm): a contact
-    at 2 cm from the axis (within the body) is matched at 1.5 cm, one at 6 cm (a handle) at 5 cm, each at the same
-    fraction of the height; B is one point beside the contact."""
+    at 2 cm from the axis (within the body) is matched at 1.5 cm, one at 4.8 cm (a rim, within 1.3 radii) at 3.6 cm,
+    one at 6 cm (a handle) at 6 cm, each at the same fraction of the height; B is one point beside the contact."""
     g = torch.Generator().manual_seed(0)
 
     def cylinder(radius, height, n=2000):
@@ -411,7 +411,8 @@ def test_the_contacts_match_scales_with_the_body_within_it_and_keeps_its_reach_b
     model = _model(**TEMPLATE, anchor="contact", anchor_points=1)
     eye = torch.eye(4, dtype=torch.float64)[None]
     new = cylinder(0.03, 0.2)[None]
-    for contact, expected_rho in ((torch.tensor([0.02, 0.0, 0.025]), 0.015), (torch.tensor([0.0, 0.06, 0.025]), 0.05)):
+    for contact, expected_rho in ((torch.tensor([0.02, 0.0, 0.025]), 0.015), (torch.tensor([0.0, 0.048, 0.04]), 0.036),
+                                  (torch.tensor([0.0, 0.06, 0.025]), 0.06)):
         contact = contact.double()
         template = torch.cat([cylinder(0.04, 0.1), contact[None]])[None]
         b = (contact * 1.001)[None, None]  # nearest to the contact

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import cv2
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "task_sanity.py"
+from scripts import benchmark_script
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("task_sanity", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("task_sanity")
 
 
 def test_task_sanity_measures_the_oracle_and_random_poses(tmp_path, capsys):

@@ -101,10 +101,10 @@ class Profile:
         #: not the centroid of the points in view); the frame searched fast in training; at prediction the inner
         #: model gets the training pair's A in its frame, carried over by the view's frame, the template's frame
         #: from its view and its demonstration's interaction frame together (a prediction-only argument: the
-        #: checkpoints trained without it are reused); the template's pose carries over the point where it meets B,
-        #: found again on the new mug by its height and radius (also prediction-only) (docs/equivariant-model.md)
+        #: checkpoints trained without it are reused); the pose carried over at the frame's origin (anchor="contact"
+        #: pours better and hangs worse: docs/equivariant-model.md)
         "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "a_input": "template",
-                        "template_frame": "views", "anchor": "contact",
+                        "template_frame": "views",
                         "inner_kwargs": {"emb_dim": 128, "ff_dim": 256, "centre_a": False}},
     })
 
@@ -133,6 +133,6 @@ PROFILES: dict[str, Profile] = {
                       "semcorr_vn": {"emb_dim": 16, "vn_widths": [4, 8], "edge_k": 8, "edge_pool": 64, "ff_dim": 32,
                                      "residual_channels": 4},
                       "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "levels": 4,
-                                      "a_input": "template", "template_frame": "views", "anchor": "contact",
+                                      "a_input": "template", "template_frame": "views",
                                       "inner_kwargs": {"emb_dim": 32, "ff_dim": 64, "centre_a": False}}}),
 }

@@ -50,8 +50,9 @@ the view): the new mug's middle goes where the template's middle went. A new mug
 has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts its mouth about 1 cm off.
 ``anchor="contact"``: the point of the template where it meets B at the inner model's pose (the mean of its
 ``anchor_points`` points nearest B's there), found again on the new mug at the same fraction of its height along
-the axis and, across it, at the same fraction of its radius (within the body: a rim) or as far beyond its body
-(outside: a handle), and put where the template's went: ``T = T' C S G`` with
+the axis and, across it, at the same fraction of its radius (a rim) or, beyond 1.3 radii (a handle, as
+:func:`~semcorr.perception.revolution.revolution_frame` tells one), at the same distance from the axis, and put
+where the template's went: ``T = T' C S G`` with
 ``S`` the shift between the two, in the frame. The heights are the views' extents along the axis (the
 ``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the axis. The
 shift is measured in the frame, so the exactness under motions of A is unchanged.
@@ -277,7 +278,8 @@ class RevolutionFrameModel(CrossPoseModel):
         return d.amin(-1).mean(-1).argmin(-1)  # (B, K, N, T) → (B,)
 
     def contact_shift(self, template: torch.Tensor, T_template: torch.Tensor, C_inv: torch.Tensor,
-                      turned_a: torch.Tensor, points_b: torch.Tensor, extent_quantile: float = 0.02) -> torch.Tensor:
+                      turned_a: torch.Tensor, points_b: torch.Tensor, extent_quantile: float = 0.02,
+                      outside: float = 1.3) -> torch.Tensor:
         """(B, 3) ``s`` of ``anchor="contact"``: from the new view's point that matches the template's contact to the
         template's contact, in the frame. ``template`` (B, T, 3): the template as the inner model saw it, posed by
         it at ``T_template`` (B, 4, 4); ``C_inv`` (B, 4, 4) into the template's own frame; ``turned_a`` (B, N, 3):
@@ -287,9 +289,10 @@ class RevolutionFrameModel(CrossPoseModel):
         Its match on the new view: its height at the same fraction between the ends of the view along the axis
         (``extent_quantile`` quantiles) as ``c``'s between the template's; across the axis in ``c``'s direction,
         at its distance from the axis scaled by the ratio of the bodies' radii (the median distances of the points
-        from the axis) where ``c`` lies within the template's body (a rim), and as far beyond the new body's radius
-        as ``c`` lies beyond the template's where it lies outside (a handle: mugs of other widths have handles
-        of about the same reach)."""
+        from the axis) where ``c`` lies within ``outside`` radii of the template's axis (a rim), and at the same
+        distance where it lies beyond (a handle: a handle's loop is sized for a hand, so a narrower mug's reaches
+        out about as far; on the bench's mugs the handles' outer edges lie within 2 mm of each other from family
+        to family, where the bodies' radii differ by 6 mm)."""
         posed = template @ T_template[:, :3, :3].transpose(1, 2) + T_template[:, :3, 3][:, None]
         near = torch.cdist(posed, points_b.to(posed.dtype)).amin(-1)  # (B, T)
         idx = near.topk(min(self.anchor_points, near.shape[1]), dim=1, largest=False).indices
@@ -303,8 +306,8 @@ class RevolutionFrameModel(CrossPoseModel):
         eps = 1e-9
         fraction = (contact[:, 2] - lo_t) / (hi_t - lo_t).clamp_min(eps)
         rho = contact[:, :2].norm(dim=-1)
-        # within the body scaled with it (a rim); beyond it, as far out from the new body (a handle's reach)
-        rho_n = torch.where(rho <= r_t, rho * r_n / r_t.clamp_min(eps), r_n + (rho - r_t))
+        # near the body scaled with it (a rim); beyond, as far from the axis (a handle)
+        rho_n = torch.where(rho <= outside * r_t, rho * r_n / r_t.clamp_min(eps), rho)
         match = torch.cat([contact[:, :2] * (rho_n / rho.clamp_min(eps))[:, None],
                            (lo_n + fraction * (hi_n - lo_n))[:, None]], dim=1)
         return (contact - match).to(turned_a.dtype)
