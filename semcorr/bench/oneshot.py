@@ -161,9 +161,7 @@ def pose_diagnostics(scene_or_demo, T_goal_from_observed: np.ndarray | None = No
 def model_prediction_kwargs(model: str) -> tuple[str, ...]:
     """The keyword arguments of the registered cross-pose model ``model`` that do not change its training
     (``CrossPoseModel.prediction_kwargs``; loads its class only)."""
-    from semcorr.registry import MODELS
-
-    return tuple(getattr(MODELS.load(model), "prediction_kwargs", ()))
+    return tuple(model_prediction_defaults(model))
 
 
 def model_prediction_defaults(model: str) -> dict[str, Any]:

@@ -52,8 +52,7 @@ has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts it
 ``anchor_points`` points nearest B's there), found again on the new mug at the same fraction of its height along
 the axis and, across it, at the same fraction of its radius (a rim) or, beyond 1.3 radii (a handle, as
 :func:`~semcorr.perception.revolution.revolution_frame` tells one), at the same distance from the axis, and put
-where the template's went: ``T = T' C S G`` with
-``S`` the shift between the two, in the frame. The heights are the views' extents along the axis (the
+where the template's went: ``T = T' C S G`` with ``S`` the shift between the two, in the frame. The heights are the views' extents along the axis (the
 ``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the axis. The
 shift is measured in the frame, so the exactness under motions of A is unchanged.
 """
@@ -127,14 +126,9 @@ class RevolutionFrameModel(CrossPoseModel):
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
         self.position, self.train_search, self.a_input = position, train_search, a_input
         self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
-        # the options' keys only where they differ from the first version (whose checkpoints have none of them)
-        self._config.update({k: v for k, v, first in (("position", position, "keep"),
-                                                      ("train_search", train_search, "exact"),
-                                                      ("a_input", a_input, "view"),
-                                                      ("template_points", int(template_points), 256),
-                                                      ("template_frame", template_frame, "view"),
-                                                      ("anchor", anchor, "origin"),
-                                                      ("anchor_points", int(anchor_points), 16)) if v != first})
+        self._set_options(position=position, train_search=train_search, a_input=a_input,
+                          template_points=int(template_points), template_frame=template_frame, anchor=anchor,
+                          anchor_points=int(anchor_points))
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -148,6 +142,17 @@ class RevolutionFrameModel(CrossPoseModel):
     #: only the templates kept for prediction and how they are carried over depend on them
     #: (:meth:`set_prediction_kwargs`)
     prediction_kwargs = ("template_frame", "anchor", "anchor_points")
+
+    #: the options' values of the first version, whose checkpoints name none of them: :meth:`config` names an
+    #: option only where it differs
+    _FIRST = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256,
+              "template_frame": "view", "anchor": "origin", "anchor_points": 16}
+
+    def _set_options(self, **options: Any) -> None:
+        for key, value in options.items():
+            self._config.pop(key, None)
+            if value != self._FIRST[key]:
+                self._config[key] = value
 
     @staticmethod
     def _check_template_frame(template_frame: str, a_input: str) -> None:
@@ -177,11 +182,7 @@ class RevolutionFrameModel(CrossPoseModel):
         self._check_anchor(anchor, anchor_points, self.a_input, self.position)
         self.template_frame = kwargs.get("template_frame", self.template_frame)
         self.anchor, self.anchor_points = anchor, int(anchor_points)
-        for key, value, first in (("template_frame", self.template_frame, "view"), ("anchor", self.anchor, "origin"),
-                                  ("anchor_points", self.anchor_points, 16)):
-            self._config.pop(key, None)
-            if value != first:
-                self._config[key] = value
+        self._set_options(template_frame=self.template_frame, anchor=self.anchor, anchor_points=self.anchor_points)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
