@@ -4,9 +4,9 @@ A model's ``prediction_kwargs`` (``semcorr.contracts.model.CrossPoseModel``) cha
 training, so a bench run's checkpoints serve for other values: the bench evaluates them again (it observes
 their training pairs again) instead of training. Copy a finished run first, so both sets of records stay:
 
-    cp -r RUN RUN-contact
-    python benchmarks/prediction_kwargs.py semcorr_rev anchor=contact -- mug-pour --shots 1 --seeds 5 \\
-        --methods semcorr-rev-whole,semcorr-whole,taxpose --max-points 256 --jobs 2 --out RUN-contact
+    cp -r RUN RUN-origin
+    python benchmarks/prediction_kwargs.py semcorr_rev anchor=origin -- mug-pour --shots 1 --seeds 5 \\
+        --methods semcorr-rev-whole,semcorr-whole,taxpose --max-points 256 --jobs 2 --out RUN-origin
 
 The records of the other methods are kept as they are (their keys do not change). Values are YAML
 (``anchor_points=8`` is a number). Only the model's declared prediction-only arguments are accepted.

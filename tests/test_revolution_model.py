@@ -400,8 +400,11 @@ def test_the_contact_anchor_puts_a_taller_mugs_matching_point_where_the_template
 
 def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_beyond_it():
     """``contact_shift`` on two upright cylinders in their frames (radii 4 and 3 cm, heights 10 and 20 cm): a contact
-    at 2 cm from the axis (within the body) is matched at 1.5 cm, one at 4.8 cm (a rim, within 1.3 radii) at 3.6 cm,
-    one at 6 cm (a handle) at 6 cm, each at the same fraction of the height; B is one point beside the contact."""
+    at 2 cm from the axis (within the body, even on the handle's side, +x) is matched at 1.5 cm, one at 4.8 cm (a
+    rim, within 1.3 radii, off the handle's side) at 3.6 cm, one at 6 cm (a handle) at 6 cm, and one at 4.8 cm on
+    the handle's side (30° from +x: the inner side of a handle's loop) at 4.8 cm while one opposite it (-x, where a
+    mug tilted to pour meets B) scales to 3.6 cm, each at the same fraction of the height; B is one point beside the
+    contact."""
     g = torch.Generator().manual_seed(0)
 
     def cylinder(radius, height, n=2000):
@@ -412,7 +415,9 @@ def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_
     eye = torch.eye(4, dtype=torch.float64)[None]
     new = cylinder(0.03, 0.2)[None]
     for contact, expected_rho in ((torch.tensor([0.02, 0.0, 0.025]), 0.015), (torch.tensor([0.0, 0.048, 0.04]), 0.036),
-                                  (torch.tensor([0.0, 0.06, 0.025]), 0.06)):
+                                  (torch.tensor([0.0, 0.06, 0.025]), 0.06),
+                                  (torch.tensor([0.048 * 0.866, 0.048 * 0.5, 0.01]), 0.048),
+                                  (torch.tensor([-0.048, 0.0, 0.04]), 0.036)):
         contact = contact.double()
         template = torch.cat([cylinder(0.04, 0.1), contact[None]])[None]
         b = (contact * 1.001)[None, None]  # nearest to the contact
@@ -424,3 +429,32 @@ def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_
         assert abs(float(match[:2].norm()) - expected_rho) < 5e-4
         assert abs(float(torch.nn.functional.cosine_similarity(match[:2], contact[:2], dim=0)) - 1) < 1e-9
         torch.testing.assert_close(match[2], lo_n + fraction * (hi_n - lo_n))
+
+
+def test_a_template_that_does_not_come_near_b_is_carried_over_at_the_origin():
+    """``contact_within``: where the template's ``anchor_points`` points nearest B lie farther from it on average
+    than ``contact_within`` × the template's body radius (a handle hidden behind the body, so the nearest points
+    are a wall centimetres off the peg), ``contact_shift`` is zero, the pose carried over at the frame's origin;
+    within it, the shift of the contact's match. The cylinders of the test above: radius 4 cm, B 2.5 cm beyond a
+    rim point at 4.8 cm (farther than the default 0.5 × 4 cm, within 1.0 × 4 cm); per batch element."""
+    g = torch.Generator().manual_seed(1)
+    t, z = torch.rand(2, 2000, generator=g, dtype=torch.float64)
+    template = torch.stack([0.04 * (6.283 * t).cos(), 0.04 * (6.283 * t).sin(), (z - 0.5) * 0.1], -1)
+    contact = torch.tensor([0.0, 0.048, 0.04], dtype=torch.float64)
+    template = torch.cat([template, contact[None]])[None].repeat(2, 1, 1)
+    new = template[:1, :-1] * torch.tensor([0.75, 0.75, 2.0], dtype=torch.float64)
+    new = new.repeat(2, 1, 1)
+    eye = torch.eye(4, dtype=torch.float64)[None].repeat(2, 1, 1)
+    b = torch.stack([contact * torch.tensor([1.0, 1.0 + 0.025 / 0.048, 1.0], dtype=torch.float64),  # 2.5 cm off
+                     contact * 1.001])[:, None]  # touching
+    model = _model(**TEMPLATE, anchor="contact", anchor_points=1)
+    s = model.contact_shift(template, eye, eye, new, b)
+    assert float(s[0].norm()) == 0.0
+    assert float(s[1].norm()) > 0.01  # the rim's match on the narrower, taller mug: about 1 cm in, 3 cm up
+    model.set_prediction_kwargs(contact_within=1.0)
+    assert model.config()["contact_within"] == 1.0
+    s_within = model.contact_shift(template, eye, eye, new, b)
+    torch.testing.assert_close(s_within[0], s[1])
+    for bad in (0, -1.0, float("inf"), float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="contact_within must be a positive number"):
+            model.set_prediction_kwargs(contact_within=bad)

@@ -101,10 +101,10 @@ class Profile:
         #: not the centroid of the points in view); the frame searched fast in training; at prediction the inner
         #: model gets the training pair's A in its frame, carried over by the view's frame, the template's frame
         #: from its view and its demonstration's interaction frame together (a prediction-only argument: the
-        #: checkpoints trained without it are reused); the pose carried over at the frame's origin (anchor="contact"
-        #: pours better and hangs worse: docs/equivariant-model.md)
+        #: checkpoints trained without it are reused); the pose carried over where the template meets B, or at the
+        #: frame's origin where its view shows no contact (prediction-only too: docs/equivariant-model.md)
         "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "a_input": "template",
-                        "template_frame": "views",
+                        "template_frame": "views", "anchor": "contact",
                         "inner_kwargs": {"emb_dim": 128, "ff_dim": 256, "centre_a": False}},
     })
 

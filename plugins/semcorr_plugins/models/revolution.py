@@ -51,10 +51,15 @@ has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts it
 ``anchor="contact"``: the point of the template where it meets B at the inner model's pose (the mean of its
 ``anchor_points`` points nearest B's there), found again on the new mug at the same fraction of its height along
 the axis and, across it, at the same fraction of its radius (a rim) or, beyond 1.3 radii (a handle, as
-:func:`~semcorr.perception.revolution.revolution_frame` tells one), at the same distance from the axis, and put
-where the template's went: ``T = T' C S G`` with ``S`` the shift between the two, in the frame. The heights are the views' extents along the axis (the
-``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the axis. The
-shift is measured in the frame, so the exactness under motions of A is unchanged.
+:func:`~semcorr.perception.revolution.revolution_frame` tells one) or beyond the body on the handle's side (a peg
+through the loop meets its inner side), at the same distance from the axis, and put where the template's went:
+``T = T' C S G`` with ``S`` the shift between the two, in the frame. The heights are the views' extents along the
+axis (the ``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the
+axis. The shift is measured in the frame, so the exactness under motions of A is unchanged. A template whose view
+does not show the part that meets B (a handle hidden behind the body, on a rack) has no contact in view: its
+points nearest B are then a wall centimetres away, not a contact, and carrying the pose over there moves the new
+mug off by about as much. Where those points lie farther from B on average than ``contact_within`` times the
+template's body radius, the pose is carried over at the frame's origin (no shift).
 """
 
 from __future__ import annotations
@@ -95,14 +100,16 @@ class RevolutionFrameModel(CrossPoseModel):
     ``anchor``: which point of A the template's pose carries over, ``"origin"`` (the frame's origin) or
     ``"contact"`` (where the template meets B, found again on the new mug by its height and radius, the mean of
     the template's ``anchor_points`` points nearest B; needs ``a_input="template"`` and ``position="frame"``; see
-    the module's docstring)."""
+    the module's docstring). ``contact_within``: with ``"contact"``, how near B (in the template's body radii, the
+    mean distance of its ``anchor_points`` points) the template must come for its contact to count; farther,
+    its pose is carried over at the origin."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
                  position: Literal["keep", "frame"] = "keep", train_search: Literal["exact", "fast"] = "exact",
                  a_input: Literal["view", "template"] = "view", template_points: int = 256,
                  template_frame: Literal["view", "views"] = "view", anchor: Literal["origin", "contact"] = "origin",
-                 anchor_points: int = 16) -> None:
+                 anchor_points: int = 16, contact_within: float = 0.5) -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -116,7 +123,7 @@ class RevolutionFrameModel(CrossPoseModel):
         if a_input not in ("view", "template"):
             raise ValueError(f"RevolutionFrameModel: a_input must be 'view' or 'template', got {a_input!r}")
         self._check_template_frame(template_frame, a_input)
-        self._check_anchor(anchor, anchor_points, a_input, position)
+        self._check_anchor(anchor, anchor_points, a_input, position, contact_within)
         if template_points < 6:
             raise ValueError(f"RevolutionFrameModel: template_points must be >= 6, got {template_points}")
         self.feature_dim = int(feature_dim)
@@ -126,9 +133,10 @@ class RevolutionFrameModel(CrossPoseModel):
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
         self.position, self.train_search, self.a_input = position, train_search, a_input
         self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
+        self.contact_within = float(contact_within)
         self._set_options(position=position, train_search=train_search, a_input=a_input,
                           template_points=int(template_points), template_frame=template_frame, anchor=anchor,
-                          anchor_points=int(anchor_points))
+                          anchor_points=int(anchor_points), contact_within=self.contact_within)
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -141,12 +149,12 @@ class RevolutionFrameModel(CrossPoseModel):
 
     #: only the templates kept for prediction and how they are carried over depend on them
     #: (:meth:`set_prediction_kwargs`)
-    prediction_kwargs = ("template_frame", "anchor", "anchor_points")
+    prediction_kwargs = ("template_frame", "anchor", "anchor_points", "contact_within")
 
     #: the options' values of the first version, whose checkpoints name none of them: :meth:`config` names an
     #: option only where it differs
     _FIRST = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256,
-              "template_frame": "view", "anchor": "origin", "anchor_points": 16}
+              "template_frame": "view", "anchor": "origin", "anchor_points": 16, "contact_within": 0.5}
 
     def _set_options(self, **options: Any) -> None:
         for key, value in options.items():
@@ -163,26 +171,32 @@ class RevolutionFrameModel(CrossPoseModel):
                              "has later views)")
 
     @staticmethod
-    def _check_anchor(anchor: str, anchor_points: int, a_input: str, position: str) -> None:
+    def _check_anchor(anchor: str, anchor_points: int, a_input: str, position: str, contact_within: float) -> None:
         if anchor not in ("origin", "contact"):
             raise ValueError(f"RevolutionFrameModel: anchor must be 'origin' or 'contact', got {anchor!r}")
         if isinstance(anchor_points, bool) or not isinstance(anchor_points, int) or anchor_points < 1:
             raise ValueError(f"RevolutionFrameModel: anchor_points must be an int >= 1, got {anchor_points!r}")
+        if isinstance(contact_within, bool) or not isinstance(contact_within, (int, float)) or not (
+                0.0 < float(contact_within) < float("inf")):
+            raise ValueError(f"RevolutionFrameModel: contact_within must be a positive number (body radii), got "
+                             f"{contact_within!r}")
         if anchor == "contact" and (a_input != "template" or position != "frame"):
             raise ValueError("RevolutionFrameModel: anchor='contact' needs a_input='template' and position='frame' "
                              f"(got {a_input!r} and {position!r}): the contact is the template's, measured on the axis")
 
     def set_prediction_kwargs(self, **kwargs: Any) -> None:
-        """Sets ``template_frame``, ``anchor`` or ``anchor_points`` on a trained model (observe its training pairs
-        again afterwards)."""
+        """Sets ``template_frame``, ``anchor``, ``anchor_points`` or ``contact_within`` on a trained model (observe
+        its training pairs again afterwards)."""
         super().set_prediction_kwargs(**{k: v for k, v in kwargs.items() if k not in self.prediction_kwargs})
         if "template_frame" in kwargs:
             self._check_template_frame(kwargs["template_frame"], self.a_input)
         anchor, anchor_points = kwargs.get("anchor", self.anchor), kwargs.get("anchor_points", self.anchor_points)
-        self._check_anchor(anchor, anchor_points, self.a_input, self.position)
+        within = kwargs.get("contact_within", self.contact_within)
+        self._check_anchor(anchor, anchor_points, self.a_input, self.position, within)
         self.template_frame = kwargs.get("template_frame", self.template_frame)
-        self.anchor, self.anchor_points = anchor, int(anchor_points)
-        self._set_options(template_frame=self.template_frame, anchor=self.anchor, anchor_points=self.anchor_points)
+        self.anchor, self.anchor_points, self.contact_within = anchor, int(anchor_points), float(within)
+        self._set_options(template_frame=self.template_frame, anchor=self.anchor, anchor_points=self.anchor_points,
+                          contact_within=self.contact_within)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -280,7 +294,7 @@ class RevolutionFrameModel(CrossPoseModel):
 
     def contact_shift(self, template: torch.Tensor, T_template: torch.Tensor, C_inv: torch.Tensor,
                       turned_a: torch.Tensor, points_b: torch.Tensor, extent_quantile: float = 0.02,
-                      outside: float = 1.3) -> torch.Tensor:
+                      outside: float = 1.3, handle_side_deg: float = 45.0) -> torch.Tensor:
         """(B, 3) ``s`` of ``anchor="contact"``: from the new view's point that matches the template's contact to the
         template's contact, in the frame. ``template`` (B, T, 3): the template as the inner model saw it, posed by
         it at ``T_template`` (B, 4, 4); ``C_inv`` (B, 4, 4) into the template's own frame; ``turned_a`` (B, N, 3):
@@ -291,12 +305,16 @@ class RevolutionFrameModel(CrossPoseModel):
         (``extent_quantile`` quantiles) as ``c``'s between the template's; across the axis in ``c``'s direction,
         at its distance from the axis scaled by the ratio of the bodies' radii (the median distances of the points
         from the axis) where ``c`` lies within ``outside`` radii of the template's axis (a rim), and at the same
-        distance where it lies beyond (a handle: a handle's loop is sized for a hand, so a narrower mug's reaches
-        out about as far; on the bench's mugs the handles' outer edges lie within 2 mm of each other from family
-        to family, where the bodies' radii differ by 6 mm)."""
+        distance where it lies beyond, or beyond the body's radius on the handle's side (within ``handle_side_deg``
+        of the frame's ``x``): a handle. A handle's loop is sized for a hand, so a narrower mug's reaches out about
+        as far; on the bench's mugs the handles' outer edges lie within 2 mm of each other from family to family,
+        where the bodies' radii differ by 6 mm. The handle's side counts because a peg through the loop meets it
+        from its inner side, 1.2–1.5 radii out, where by its distance alone it reads as a rim. Where the
+        ``anchor_points`` points lie farther from B on average than ``contact_within`` × the template's radius,
+        ``s`` is zero (no contact in view)."""
         posed = template @ T_template[:, :3, :3].transpose(1, 2) + T_template[:, :3, 3][:, None]
         near = torch.cdist(posed, points_b.to(posed.dtype)).amin(-1)  # (B, T)
-        idx = near.topk(min(self.anchor_points, near.shape[1]), dim=1, largest=False).indices
+        gap, idx = near.topk(min(self.anchor_points, near.shape[1]), dim=1, largest=False)
         own = template @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]  # in the template's own frame
         contact = own.gather(1, idx[..., None].expand(-1, -1, 3)).mean(1)  # (B, 3)
         q = torch.tensor([extent_quantile, 1.0 - extent_quantile], dtype=own.dtype, device=own.device)
@@ -307,11 +325,15 @@ class RevolutionFrameModel(CrossPoseModel):
         eps = 1e-9
         fraction = (contact[:, 2] - lo_t) / (hi_t - lo_t).clamp_min(eps)
         rho = contact[:, :2].norm(dim=-1)
-        # near the body scaled with it (a rim); beyond, as far from the axis (a handle)
-        rho_n = torch.where(rho <= outside * r_t, rho * r_n / r_t.clamp_min(eps), rho)
+        # near the body scaled with it (a rim); beyond, or beyond the body beside the handle, as far from the axis
+        beside = contact[:, 0] > rho * torch.cos(torch.deg2rad(torch.tensor(handle_side_deg, dtype=own.dtype)))
+        handle = (rho > outside * r_t) | (beside & (rho > r_t))
+        rho_n = torch.where(handle, rho, rho * r_n / r_t.clamp_min(eps))
         match = torch.cat([contact[:, :2] * (rho_n / rho.clamp_min(eps))[:, None],
                            (lo_n + fraction * (hi_n - lo_n))[:, None]], dim=1)
-        return (contact - match).to(turned_a.dtype)
+        # no contact in view (farther from B than contact_within radii): carried over at the origin, no shift
+        touching = gap.mean(1) <= self.contact_within * r_t
+        return torch.where(touching[:, None], contact - match, torch.zeros_like(match)).to(turned_a.dtype)
 
     def forward(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
                 feats_b: torch.Tensor) -> CrossPoseOutput:
