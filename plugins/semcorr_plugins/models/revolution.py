@@ -64,6 +64,7 @@ template's body radius, the pose is carried over at the frame's origin (no shift
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import torch
@@ -326,7 +327,7 @@ class RevolutionFrameModel(CrossPoseModel):
         fraction = (contact[:, 2] - lo_t) / (hi_t - lo_t).clamp_min(eps)
         rho = contact[:, :2].norm(dim=-1)
         # near the body scaled with it (a rim); beyond, or beyond the body beside the handle, as far from the axis
-        beside = contact[:, 0] > rho * torch.cos(torch.deg2rad(torch.tensor(handle_side_deg, dtype=own.dtype)))
+        beside = contact[:, 0] > rho * math.cos(math.radians(handle_side_deg))
         handle = (rho > outside * r_t) | (beside & (rho > r_t))
         rho_n = torch.where(handle, rho, rho * r_n / r_t.clamp_min(eps))
         match = torch.cat([contact[:, :2] * (rho_n / rho.clamp_min(eps))[:, None],
