@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 
 import numpy as np
 import pytest
@@ -289,6 +290,8 @@ def test_a_later_view_gives_the_template_the_frame_its_view_hides():
         by_view.observe_training_pairs([hidden], [torch.zeros(300, 0)], later_a=[later])
         by_views.observe_training_pairs([hidden], [torch.zeros(300, 0)], later_a=[later])
         torch.testing.assert_close(by_view.template_correction, torch.eye(4, dtype=torch.float64)[None])  # "view"
+        # whether the template's x is its handle's direction: not from the view alone, yes from both
+        assert by_view.template_handle.tolist() == [False] and by_views.template_handle.tolist() == [True]
         G_view = by_views.turn_of_a(hidden[None])[0]
         G_views = torch.linalg.inv(by_views.template_correction[0]) @ G_view
         handle = M0[:3, :3] @ torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
@@ -306,10 +309,15 @@ def test_a_later_view_gives_the_template_the_frame_its_view_hides():
     fresh.load_state_dict(state)
     with torch.no_grad():
         torch.testing.assert_close(fresh(new, f0, pb, fb).T_pred, by_views(new, f0, pb, fb).T_pred)
-    old = {k: v for k, v in by_view.state_dict().items() if k != "template_correction"}  # before corrections
+    old = {k: v for k, v in by_view.state_dict().items()  # before corrections (and the handle flag)
+           if k not in ("template_correction", "template_handle")}
     loaded = _model(**TEMPLATE, template_frame="views")
     loaded.load_state_dict(old)
     torch.testing.assert_close(loaded.template_correction, torch.eye(4, dtype=torch.float64)[None])
+    assert loaded.template_handle.tolist() == [True]  # before the flag: the handle-side rule as it was then
+    shows = _model(**TEMPLATE)
+    shows.observe_training_pairs([later, hidden], [torch.zeros(300, 0)] * 2)
+    assert shows.template_handle.tolist() == [True, False]  # the view that shows its handle; the one that hides it
     # set on the trained model, as the bench does with a checkpoint trained with the view's frame
     by_view.set_prediction_kwargs(template_frame="views")
     assert by_view.config()["template_frame"] == "views"
@@ -330,6 +338,7 @@ def test_without_a_later_view_or_its_handle_the_template_keeps_its_view_frame():
         model.observe_training_pairs([handleless], [torch.zeros(300, 0)], later_a=[later])
         plain.observe_training_pairs([handleless], [torch.zeros(300, 0)])
         torch.testing.assert_close(model.template_correction, torch.eye(4, dtype=torch.float64)[None])
+        assert model.template_handle.tolist() == [False]
         with torch.no_grad():
             torch.testing.assert_close(model(pa, f0, pb, fb).T_pred, plain(pa, f0, pb, fb).T_pred)
     with pytest.raises(ValueError, match="template_frame"):
@@ -404,7 +413,8 @@ def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_
     rim, within 1.3 radii, off the handle's side) at 3.6 cm, one at 6 cm (a handle) at 6 cm, and one at 4.8 cm on
     the handle's side (30° from +x: the inner side of a handle's loop) at 4.8 cm while one opposite it (-x, where a
     mug tilted to pour meets B) scales to 3.6 cm, each at the same fraction of the height; B is one point beside the
-    contact."""
+    contact. A template whose frame did not find its handle (its x a guess) scales the one on the handle's side
+    too, and still keeps the one at 6 cm."""
     g = torch.Generator().manual_seed(0)
 
     def cylinder(radius, height, n=2000):
@@ -414,14 +424,17 @@ def test_the_contacts_match_scales_with_the_body_near_it_and_keeps_its_distance_
     model = _model(**TEMPLATE, anchor="contact", anchor_points=1)
     eye = torch.eye(4, dtype=torch.float64)[None]
     new = cylinder(0.03, 0.2)[None]
-    for contact, expected_rho in ((torch.tensor([0.02, 0.0, 0.025]), 0.015), (torch.tensor([0.0, 0.048, 0.04]), 0.036),
-                                  (torch.tensor([0.0, 0.06, 0.025]), 0.06),
-                                  (torch.tensor([0.048 * 0.866, 0.048 * 0.5, 0.01]), 0.048),
-                                  (torch.tensor([-0.048, 0.0, 0.04]), 0.036)):
+    # (contact, its match's distance from the axis where the template shows its handle, where it does not)
+    cases = ((torch.tensor([0.02, 0.0, 0.025]), 0.015, 0.015), (torch.tensor([0.0, 0.048, 0.04]), 0.036, 0.036),
+             (torch.tensor([0.0, 0.06, 0.025]), 0.06, 0.06),
+             (torch.tensor([0.048 * 0.866, 0.048 * 0.5, 0.01]), 0.048, 0.036),
+             (torch.tensor([-0.048, 0.0, 0.04]), 0.036, 0.036))
+    for (contact, rho_shown, rho_unshown), shown in itertools.product(cases, (None, True, False)):
+        expected_rho = rho_unshown if shown is False else rho_shown
         contact = contact.double()
         template = torch.cat([cylinder(0.04, 0.1), contact[None]])[None]
         b = (contact * 1.001)[None, None]  # nearest to the contact
-        s = model.contact_shift(template, eye, eye, new, b)[0]
+        s = model.contact_shift(template, eye, eye, new, b, None if shown is None else torch.tensor([shown]))[0]
         match = contact - s
         lo, hi = torch.quantile(template[0, :, 2], torch.tensor([0.02, 0.98], dtype=torch.float64))
         fraction = (contact[2] - lo) / (hi - lo)

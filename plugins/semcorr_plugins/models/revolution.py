@@ -52,7 +52,9 @@ has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts it
 ``anchor_points`` points nearest B's there), found again on the new mug at the same fraction of its height along
 the axis and, across it, at the same fraction of its radius (a rim) or, beyond 1.3 radii (a handle, as
 :func:`~semcorr.perception.revolution.revolution_frame` tells one) or beyond the body on the handle's side (a peg
-through the loop meets its inner side), at the same distance from the axis, and put where the template's went:
+through the loop meets its inner side; only where the template's frame found its handle, in its view or, with
+``"views"``, its later ones: otherwise its ``x`` is a guess), at the same distance from the axis, and put where the
+template's went:
 ``T = T' C S G`` with ``S`` the shift between the two, in the frame. The heights are the views' extents along the
 axis (the ``extent_quantile`` quantiles, as for the origin), the radii the median distance of the points from the
 axis. The shift is measured in the frame, so the exactness under motions of A is unchanged. A template whose view
@@ -147,6 +149,9 @@ class RevolutionFrameModel(CrossPoseModel):
         # per template (K, 4, 4): from its frame as the inner model saw it (its view's) to the frame its later
         # views give, G_view · G_views⁻¹ (the identity where there are none or with "view")
         self.register_buffer("template_correction", torch.zeros(0, 4, 4), persistent=keep)
+        # per template (K,): whether its frame's x is the handle's direction (its view, or with "views" its later
+        # views, show the handle), not a guess from the wall in view
+        self.register_buffer("template_handle", torch.zeros(0, dtype=torch.bool), persistent=keep)
 
     #: only the templates kept for prediction and how they are carried over depend on them
     #: (:meth:`set_prediction_kwargs`)
@@ -208,12 +213,14 @@ class RevolutionFrameModel(CrossPoseModel):
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # a checkpoint's templates have its own count of training pairs: take their shape before loading; one
-        # written before the templates had corrections gets the identity for each
-        key = prefix + "template_correction"
-        if self.a_input == "template" and key not in state_dict and prefix + "template_points_a" in state_dict:
+        # written before the templates had corrections gets the identity for each, one written before they said
+        # whether they show the handle counts each as showing it (the contact's handle-side rule as it was then)
+        if self.a_input == "template" and prefix + "template_points_a" in state_dict:
             K = len(state_dict[prefix + "template_points_a"])
-            state_dict[key] = torch.eye(4, dtype=self.template_correction.dtype).repeat(K, 1, 1)
-        for name in ("template_points_a", "template_feats_a", "template_correction"):
+            state_dict.setdefault(prefix + "template_correction",
+                                  torch.eye(4, dtype=self.template_correction.dtype).repeat(K, 1, 1))
+            state_dict.setdefault(prefix + "template_handle", torch.ones(K, dtype=torch.bool))
+        for name in ("template_points_a", "template_feats_a", "template_correction", "template_handle"):
             if prefix + name in state_dict:
                 setattr(self, name, torch.empty_like(state_dict[prefix + name]))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
@@ -222,7 +229,8 @@ class RevolutionFrameModel(CrossPoseModel):
                                later_a: list[torch.Tensor | None] | None = None) -> None:
         """Keeps each training pair's A (``template_points`` evenly spaced rows), turned into its frame, as the
         templates of ``a_input="template"`` (nothing for ``"view"``); with ``template_frame="views"`` also each
-        template's :meth:`views_correction` from its ``later_a`` (the identity for a pair without)."""
+        template's :meth:`views_correction` from its ``later_a`` (the identity for a pair without); and whether
+        each template's frame found its handle (in its view, or in its view and later ones together)."""
         if self.a_input != "template" or not points_a:
             return
         n = self.template_points_a.shape[1]
@@ -231,7 +239,8 @@ class RevolutionFrameModel(CrossPoseModel):
         p = torch.stack([pa[r] for pa, r in zip(points_a, rows)]).to(ref.device, ref.dtype)
         f = torch.stack([fa[r] for fa, r in zip(feats_a, rows)]).to(ref.device, ref.dtype)
         with torch.no_grad():
-            G = self._frame_turn(p, fast=False)
+            G, info = self._frame_turn(p, fast=False, with_info=True)
+        handle = info["handle"].to(ref.device).clone()
         self.template_points_a = p @ G[:, :3, :3].transpose(1, 2) + G[:, :3, 3][:, None]
         self.template_feats_a = f
         C = torch.eye(4, dtype=ref.dtype, device=ref.device).repeat(len(points_a), 1, 1)
@@ -239,21 +248,26 @@ class RevolutionFrameModel(CrossPoseModel):
             for k, more in enumerate(later_a or []):
                 if more is not None and len(more) >= n:
                     r = torch.linspace(0, len(more) - 1, n, device=more.device).round().long()
-                    C[k] = self.views_correction(p[k], G[k], more[r].to(ref.device, ref.dtype))
+                    C[k], found = self.views_correction(p[k], G[k], more[r].to(ref.device, ref.dtype),
+                                                        with_handle=True)
+                    handle[k] = handle[k] | found
         self.template_correction = C
+        self.template_handle = handle
 
-    def views_correction(self, view: torch.Tensor, G_view: torch.Tensor, later: torch.Tensor) -> torch.Tensor:
+    def views_correction(self, view: torch.Tensor, G_view: torch.Tensor, later: torch.Tensor,
+                         with_handle: bool = False) -> torch.Tensor | tuple[torch.Tensor, bool]:
         """(4, 4) ``G_view · G_views⁻¹``: from a template's frame as its view ``view`` (N, 3) gives it
         (``G_view`` (4, 4), :meth:`turn_of_a`'s) to the frame of the view and ``later`` (K, 3), more of the same A
         in the same placement, together: their frame's axes (a handle hidden in the view shows in the later one)
         about the view's origin, the axis turned to the view's side; the identity when the two together show no
-        handle."""
+        handle. ``with_handle``: also whether they do."""
         both = torch.cat([view, later])[None]
         with torch.no_grad():
             normals = local_normals(both, self._config["normals_k"], self._config["normals_pool"])
             F, _, info = revolution_frame(both, normals, levels=self._config["levels"])
         if not bool(info["handle"][0]):
-            return torch.eye(4, dtype=G_view.dtype, device=G_view.device)
+            eye = torch.eye(4, dtype=G_view.dtype, device=G_view.device)
+            return (eye, False) if with_handle else eye
         F = F[0].to(G_view.dtype)
         if float(F[2] @ G_view[2, :3]) < 0:  # z (and y) to the view's side of the axis: a half-turn about x
             F = F * torch.tensor([1.0, -1.0, -1.0], dtype=F.dtype, device=F.device)[:, None]
@@ -263,13 +277,16 @@ class RevolutionFrameModel(CrossPoseModel):
         G_views = torch.eye(4, dtype=G_view.dtype, device=G_view.device)
         G_views[:3, :3] = F
         G_views[:3, 3] = R_view @ fixed + G_view[:3, 3] - F @ fixed
-        return G_view @ torch.linalg.inv(G_views)
+        C = G_view @ torch.linalg.inv(G_views)
+        return (C, True) if with_handle else C
 
-    def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> torch.Tensor:
+    def _frame_turn(self, points_a: torch.Tensor, fast: bool,
+                    with_info: bool = False) -> torch.Tensor | tuple[torch.Tensor, dict[str, torch.Tensor]]:
         with torch.no_grad():
             p = points_a.detach()
             normals = local_normals(p, self._config["normals_k"], self._config["normals_pool"])
-            F, origin, _ = revolution_frame(p, normals, **(FAST_SEARCH if fast else {"levels": self._config["levels"]}))
+            F, origin, info = revolution_frame(p, normals,
+                                               **(FAST_SEARCH if fast else {"levels": self._config["levels"]}))
             G = torch.eye(4, dtype=p.dtype, device=p.device).repeat(p.shape[0], 1, 1)
             G[:, :3, :3] = F
             if self.position == "frame":
@@ -277,7 +294,7 @@ class RevolutionFrameModel(CrossPoseModel):
             else:
                 mu = p.mean(dim=1)
                 G[:, :3, 3] = mu - (F @ mu[..., None])[..., 0]
-        return G
+        return (G, info) if with_info else G
 
     def turn_of_a(self, points_a: torch.Tensor) -> torch.Tensor:
         """(B, 4, 4) ``G``: A's points (B, N, 3) turned about their centroid into A's revolution frame
@@ -294,12 +311,14 @@ class RevolutionFrameModel(CrossPoseModel):
         return d.amin(-1).mean(-1).argmin(-1)  # (B, K, N, T) → (B,)
 
     def contact_shift(self, template: torch.Tensor, T_template: torch.Tensor, C_inv: torch.Tensor,
-                      turned_a: torch.Tensor, points_b: torch.Tensor, extent_quantile: float = 0.02,
-                      outside: float = 1.3, handle_side_deg: float = 45.0) -> torch.Tensor:
+                      turned_a: torch.Tensor, points_b: torch.Tensor, shows_handle: torch.Tensor | None = None,
+                      extent_quantile: float = 0.02, outside: float = 1.3,
+                      handle_side_deg: float = 45.0) -> torch.Tensor:
         """(B, 3) ``s`` of ``anchor="contact"``: from the new view's point that matches the template's contact to the
         template's contact, in the frame. ``template`` (B, T, 3): the template as the inner model saw it, posed by
         it at ``T_template`` (B, 4, 4); ``C_inv`` (B, 4, 4) into the template's own frame; ``turned_a`` (B, N, 3):
-        the new view in its frame (origin on the axis, z along it); ``points_b`` (B, M, 3).
+        the new view in its frame (origin on the axis, z along it); ``points_b`` (B, M, 3); ``shows_handle`` (B,)
+        bool: whether each template's frame found its handle (``None``: all did).
 
         The contact ``c``: the mean, in the template's frame, of its ``anchor_points`` points nearest B at its pose.
         Its match on the new view: its height at the same fraction between the ends of the view along the axis
@@ -307,10 +326,12 @@ class RevolutionFrameModel(CrossPoseModel):
         at its distance from the axis scaled by the ratio of the bodies' radii (the median distances of the points
         from the axis) where ``c`` lies within ``outside`` radii of the template's axis (a rim), and at the same
         distance where it lies beyond, or beyond the body's radius on the handle's side (within ``handle_side_deg``
-        of the frame's ``x``): a handle. A handle's loop is sized for a hand, so a narrower mug's reaches out about
+        of the frame's ``x``, where the template shows its handle): a handle. A handle's loop is sized for a hand, so a narrower mug's reaches out about
         as far; on the bench's mugs the handles' outer edges lie within 2 mm of each other from family to family,
         where the bodies' radii differ by 6 mm. The handle's side counts because a peg through the loop meets it
-        from its inner side, 1.2–1.5 radii out, where by its distance alone it reads as a rim. Where the
+        from its inner side, 1.2–1.5 radii out, where by its distance alone it reads as a rim; a template that
+        shows no handle has its ``x`` guessed from the wall in view, so its side tells nothing (a lip tilted to
+        pour can lie within 45° of it) and only the distance counts. Where the
         ``anchor_points`` points lie farther from B on average than ``contact_within`` × the template's radius,
         ``s`` is zero (no contact in view)."""
         posed = template @ T_template[:, :3, :3].transpose(1, 2) + T_template[:, :3, 3][:, None]
@@ -328,6 +349,8 @@ class RevolutionFrameModel(CrossPoseModel):
         rho = contact[:, :2].norm(dim=-1)
         # near the body scaled with it (a rim); beyond, or beyond the body beside the handle, as far from the axis
         beside = contact[:, 0] > rho * math.cos(math.radians(handle_side_deg))
+        if shows_handle is not None:
+            beside = beside & shows_handle.to(beside.device)
         handle = (rho > outside * r_t) | (beside & (rho > r_t))
         rho_n = torch.where(handle, rho, rho * r_n / r_t.clamp_min(eps))
         match = torch.cat([contact[:, :2] * (rho_n / rho.clamp_min(eps))[:, None],
@@ -351,7 +374,7 @@ class RevolutionFrameModel(CrossPoseModel):
             C_inv = torch.linalg.inv(C)
             S = torch.eye(4, dtype=points_a.dtype, device=points_a.device).repeat(len(k), 1, 1)
             if self.anchor == "contact":
-                S[:, :3, 3] = self.contact_shift(ta, out.T_pred, C_inv, turned_a, points_b)
+                S[:, :3, 3] = self.contact_shift(ta, out.T_pred, C_inv, turned_a, points_b, self.template_handle[k])
             T_pred = out.T_pred @ C @ S @ G
             # where A's own points go is where the template's pose carries them
             virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
