@@ -110,8 +110,9 @@ def main(argv: list[str] | None = None) -> int:
                     n = model.template_points_a.shape[1]
                     rows_k = torch.linspace(0, len(pair.points_a) - 1, n).round().long()  # as the template's rows
                     with torch.no_grad():
-                        G_view = model.eval()._frame_turn(pa_n[:, rows_k].to(model.template_points_a.dtype),
-                                                          fast=False)[0].double()
+                        G, _ = model.eval()._frame_turn(pa_n[:, rows_k].to(model.template_points_a.dtype),
+                                                        fast=False)
+                        G_view = G[0].double()
                     G_views = torch.linalg.inv(C) @ G_view
                     T_cam = ws.demo(i).poses_a[0]
                     R_n = R_up[0].double().numpy()

@@ -239,7 +239,7 @@ class RevolutionFrameModel(CrossPoseModel):
         p = torch.stack([pa[r] for pa, r in zip(points_a, rows)]).to(ref.device, ref.dtype)
         f = torch.stack([fa[r] for fa, r in zip(feats_a, rows)]).to(ref.device, ref.dtype)
         with torch.no_grad():
-            G, info = self._frame_turn(p, fast=False, with_info=True)
+            G, info = self._frame_turn(p, fast=False)
         handle = info["handle"].to(ref.device).clone()
         self.template_points_a = p @ G[:, :3, :3].transpose(1, 2) + G[:, :3, 3][:, None]
         self.template_feats_a = f
@@ -280,8 +280,7 @@ class RevolutionFrameModel(CrossPoseModel):
         C = G_view @ torch.linalg.inv(G_views)
         return (C, True) if with_handle else C
 
-    def _frame_turn(self, points_a: torch.Tensor, fast: bool,
-                    with_info: bool = False) -> torch.Tensor | tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         with torch.no_grad():
             p = points_a.detach()
             normals = local_normals(p, self._config["normals_k"], self._config["normals_pool"])
@@ -294,12 +293,12 @@ class RevolutionFrameModel(CrossPoseModel):
             else:
                 mu = p.mean(dim=1)
                 G[:, :3, 3] = mu - (F @ mu[..., None])[..., 0]
-        return (G, info) if with_info else G
+        return G, info
 
     def turn_of_a(self, points_a: torch.Tensor) -> torch.Tensor:
         """(B, 4, 4) ``G``: A's points (B, N, 3) turned about their centroid into A's revolution frame
         (``position="frame"``: moved into it, its origin onto the origin)."""
-        return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")
+        return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")[0]
 
     def nearest_template(self, turned_a: torch.Tensor) -> torch.Tensor:
         """(B,) index of the template nearest each view already in its frame (B, N, 3): the mean distance from
@@ -326,12 +325,12 @@ class RevolutionFrameModel(CrossPoseModel):
         at its distance from the axis scaled by the ratio of the bodies' radii (the median distances of the points
         from the axis) where ``c`` lies within ``outside`` radii of the template's axis (a rim), and at the same
         distance where it lies beyond, or beyond the body's radius on the handle's side (within ``handle_side_deg``
-        of the frame's ``x``, where the template shows its handle): a handle. A handle's loop is sized for a hand, so a narrower mug's reaches out about
-        as far; on the bench's mugs the handles' outer edges lie within 2 mm of each other from family to family,
-        where the bodies' radii differ by 6 mm. The handle's side counts because a peg through the loop meets it
-        from its inner side, 1.2–1.5 radii out, where by its distance alone it reads as a rim; a template that
-        shows no handle has its ``x`` guessed from the wall in view, so its side tells nothing (a lip tilted to
-        pour can lie within 45° of it) and only the distance counts. Where the
+        of the frame's ``x``, where the template shows its handle): a handle. A handle's loop is sized for a hand,
+        so a narrower mug's reaches out about as far; on the bench's mugs the handles' outer edges lie within 2 mm
+        of each other from family to family, where the bodies' radii differ by 6 mm. The handle's side counts
+        because a peg through the loop meets it from its inner side, 1.2–1.5 radii out, where by its distance alone
+        it reads as a rim; a template that shows no handle has its ``x`` guessed from the wall in view, so its side
+        tells nothing (a lip tilted to pour can lie within 45° of it) and only the distance counts. Where the
         ``anchor_points`` points lie farther from B on average than ``contact_within`` × the template's radius,
         ``s`` is zero (no contact in view)."""
         posed = template @ T_template[:, :3, :3].transpose(1, 2) + T_template[:, :3, 3][:, None]
