@@ -265,8 +265,9 @@ def test_a_fit_shows_the_model_its_training_pairs_in_its_input_frame(tmp_path):
     torch.testing.assert_close(templates, _move(normalised[rows][None].float(), G), atol=1e-4, rtol=0)
     # the later view reaches the model normalised as A is
     later_n = ((later - pb[0].mean(0)) / module.hparams.length_scale).float()
-    expected = module.model.views_correction(normalised[rows].float(), G, later_n[rows])
+    expected, shown = module.model.views_correction(normalised[rows].float(), G, later_n[rows])
     torch.testing.assert_close(module.model.template_correction[0], expected, atol=1e-4, rtol=0)
+    assert shown
     assert float((expected - torch.eye(4)).abs().max()) > 1e-3
 
 

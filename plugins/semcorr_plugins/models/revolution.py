@@ -248,26 +248,24 @@ class RevolutionFrameModel(CrossPoseModel):
             for k, more in enumerate(later_a or []):
                 if more is not None and len(more) >= n:
                     r = torch.linspace(0, len(more) - 1, n, device=more.device).round().long()
-                    C[k], found = self.views_correction(p[k], G[k], more[r].to(ref.device, ref.dtype),
-                                                        with_handle=True)
+                    C[k], found = self.views_correction(p[k], G[k], more[r].to(ref.device, ref.dtype))
                     handle[k] = handle[k] | found
         self.template_correction = C
         self.template_handle = handle
 
-    def views_correction(self, view: torch.Tensor, G_view: torch.Tensor, later: torch.Tensor,
-                         with_handle: bool = False) -> torch.Tensor | tuple[torch.Tensor, bool]:
+    def views_correction(self, view: torch.Tensor, G_view: torch.Tensor,
+                         later: torch.Tensor) -> tuple[torch.Tensor, bool]:
         """(4, 4) ``G_view · G_views⁻¹``: from a template's frame as its view ``view`` (N, 3) gives it
         (``G_view`` (4, 4), :meth:`turn_of_a`'s) to the frame of the view and ``later`` (K, 3), more of the same A
         in the same placement, together: their frame's axes (a handle hidden in the view shows in the later one)
         about the view's origin, the axis turned to the view's side; the identity when the two together show no
-        handle. ``with_handle``: also whether they do."""
+        handle; and whether the two together show one."""
         both = torch.cat([view, later])[None]
         with torch.no_grad():
             normals = local_normals(both, self._config["normals_k"], self._config["normals_pool"])
             F, _, info = revolution_frame(both, normals, levels=self._config["levels"])
         if not bool(info["handle"][0]):
-            eye = torch.eye(4, dtype=G_view.dtype, device=G_view.device)
-            return (eye, False) if with_handle else eye
+            return torch.eye(4, dtype=G_view.dtype, device=G_view.device), False
         F = F[0].to(G_view.dtype)
         if float(F[2] @ G_view[2, :3]) < 0:  # z (and y) to the view's side of the axis: a half-turn about x
             F = F * torch.tensor([1.0, -1.0, -1.0], dtype=F.dtype, device=F.device)[:, None]
@@ -278,7 +276,7 @@ class RevolutionFrameModel(CrossPoseModel):
         G_views[:3, :3] = F
         G_views[:3, 3] = R_view @ fixed + G_view[:3, 3] - F @ fixed
         C = G_view @ torch.linalg.inv(G_views)
-        return (C, True) if with_handle else C
+        return C, True
 
     def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         with torch.no_grad():
