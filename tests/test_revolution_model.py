@@ -472,3 +472,48 @@ def test_a_template_that_does_not_come_near_b_is_carried_over_at_the_origin():
     for bad in (0, -1.0, float("inf"), float("nan"), True, "0.5"):
         with pytest.raises(ValueError, match="contact_within must be a positive number"):
             model.set_prediction_kwargs(contact_within=bad)
+
+
+def test_the_consensus_template_is_the_pose_nearest_the_others():
+    """``consensus_template``: of K poses (where each puts A's points), the one with the least summed mean point
+    distance to the others, per batch element: two poses that agree beat one that does not, and of the two the
+    one nearer the third."""
+    a = torch.zeros(2, 4, 3, dtype=torch.float64)
+    virtual = torch.stack([a, a + 0.01, a + 1.0], 1)  # (B, K=3, N, 3): two agree, one is off
+    virtual[1] = virtual[1, [2, 0, 1]]  # the second batch element in another order: the poses at k = 1, 2, 0
+    assert RevolutionFrameModel.consensus_template(virtual).tolist() == [1, 2]
+
+
+def test_the_consensus_choice_carries_over_every_template_and_keeps_the_one_the_others_agree_with():
+    """``template_choice="consensus"``: the prediction is the one template's (its inner pass and the carrying-over)
+    whose pose the others' lie nearest; with one template it is the nearest choice's; exact under any motion of
+    A; a prediction-only option named in the config; a value other than the two refused."""
+    pa, pb = _pair()
+    f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
+    views = [_move(pa, _rigid(8))[0, ::2],
+             torch.as_tensor(vessel_view(np.array([-0.3, 0.8, 0.5]), seed=3)[:300]) * 1.6,
+             torch.as_tensor(vessel_view(np.array([0.6, -0.2, 0.6]), seed=5)[:300]) * 1.2]
+    model = _model(**TEMPLATE, template_choice="consensus")
+    assert model.config()["template_choice"] == "consensus"
+    model.observe_training_pairs(views, [torch.zeros(len(v), 0) for v in views])
+    with torch.no_grad():
+        out = model(pa, f0, pb, fb)
+        G = model.turn_of_a(pa)
+        each = [model._from_template(torch.tensor([k]), G, pa, f0, pb, fb) for k in range(3)]
+        pick = int(model.consensus_template(torch.stack([o.virtual_a for o in each], 1)))
+        torch.testing.assert_close(out.T_pred, each[pick].T_pred)
+        torch.testing.assert_close(out.virtual_b, each[pick].virtual_b)
+        assert max(float((o.T_pred - each[0].T_pred).abs().max()) for o in each) > 1e-4  # the templates differ
+        model.set_prediction_kwargs(template_choice="nearest")
+        nearest = model(pa, f0, pb, fb).T_pred
+        torch.testing.assert_close(nearest, each[int(model.nearest_template(_move(pa, G[0])))].T_pred)
+    model.set_prediction_kwargs(template_choice="consensus")
+    _assert_follows_a(model, pa, pb)
+    one = _model(**TEMPLATE, template_choice="consensus")
+    one.observe_training_pairs(views[:1], [torch.zeros(len(views[0]), 0)])
+    with torch.no_grad():
+        torch.testing.assert_close(one(pa, f0, pb, fb).T_pred, each[0].T_pred)
+    with pytest.raises(ValueError, match="template_choice must be 'nearest' or 'consensus'"):
+        model.set_prediction_kwargs(template_choice="mean")
+    with pytest.raises(ValueError, match="needs a_input='template'"):
+        create_model("semcorr_rev", feature_dim=0, template_choice="consensus")

@@ -102,9 +102,10 @@ class Profile:
         #: model gets the training pair's A in its frame, carried over by the view's frame, the template's frame
         #: from its view and its demonstration's interaction frame together (a prediction-only argument: the
         #: checkpoints trained without it are reused); the pose carried over where the template meets B, or at the
-        #: frame's origin where its view shows no contact (prediction-only too: docs/equivariant-model.md)
+        #: frame's origin where its view shows no contact; of several templates the one whose pose the others' lie
+        #: nearest (both prediction-only too: docs/equivariant-model.md)
         "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "a_input": "template",
-                        "template_frame": "views", "anchor": "contact",
+                        "template_frame": "views", "anchor": "contact", "template_choice": "consensus",
                         "inner_kwargs": {"emb_dim": 128, "ff_dim": 256, "centre_a": False}},
     })
 

@@ -28,8 +28,9 @@ centroid of the points in view moves with the view. ``T(A + s, B) = T(A, B)`` mo
 construction too, for any inner model.
 
 **What the inner model is given for A at prediction.** ``a_input="view"``: A's view, turned (and moved) into
-its frame, as above. ``a_input="template"``: the training pair's own A in its frame (of several pairs, the one
-whose frame's cloud lies nearest the view's), kept from training
+its frame, as above. ``a_input="template"``: the training pair's own A in its frame (of several pairs, with
+``template_choice="nearest"`` the one whose frame's cloud lies nearest the view's; with ``"consensus"`` each one's
+pose is carried over and the one nearest the others' kept), kept from training
 (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`) in the checkpoint. The inner model
 then answers where the demonstration's mug goes relative to B (what it was trained on), and the new mug's
 frame ``G`` carries that pose over: one demonstration teaches where B is and how its frame's mug sits there,
@@ -105,14 +106,18 @@ class RevolutionFrameModel(CrossPoseModel):
     the template's ``anchor_points`` points nearest B; needs ``a_input="template"`` and ``position="frame"``; see
     the module's docstring). ``contact_within``: with ``"contact"``, how near B (in the template's body radii, the
     mean distance of its ``anchor_points`` points) the template must come for its contact to count; farther,
-    its pose is carried over at the origin."""
+    its pose is carried over at the origin. ``template_choice``: which template a view gets where there are
+    several, ``"nearest"`` (the one nearest it in shape, :meth:`nearest_template`) or ``"consensus"`` (every
+    template's pose carried over, then the one nearest the others', :meth:`consensus_template`: K inner passes
+    instead of one)."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
                  position: Literal["keep", "frame"] = "keep", train_search: Literal["exact", "fast"] = "exact",
                  a_input: Literal["view", "template"] = "view", template_points: int = 256,
                  template_frame: Literal["view", "views"] = "view", anchor: Literal["origin", "contact"] = "origin",
-                 anchor_points: int = 16, contact_within: float = 0.5) -> None:
+                 anchor_points: int = 16, contact_within: float = 0.5,
+                 template_choice: Literal["nearest", "consensus"] = "nearest") -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -127,6 +132,7 @@ class RevolutionFrameModel(CrossPoseModel):
             raise ValueError(f"RevolutionFrameModel: a_input must be 'view' or 'template', got {a_input!r}")
         self._check_template_frame(template_frame, a_input)
         self._check_anchor(anchor, anchor_points, a_input, position, contact_within)
+        self._check_template_choice(template_choice, a_input)
         if template_points < 6:
             raise ValueError(f"RevolutionFrameModel: template_points must be >= 6, got {template_points}")
         self.feature_dim = int(feature_dim)
@@ -136,10 +142,11 @@ class RevolutionFrameModel(CrossPoseModel):
                             normals_k=int(normals_k), normals_pool=int(normals_pool), levels=int(levels))
         self.position, self.train_search, self.a_input = position, train_search, a_input
         self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
-        self.contact_within = float(contact_within)
+        self.contact_within, self.template_choice = float(contact_within), template_choice
         self._set_options(position=position, train_search=train_search, a_input=a_input,
                           template_points=int(template_points), template_frame=template_frame, anchor=anchor,
-                          anchor_points=int(anchor_points), contact_within=self.contact_within)
+                          anchor_points=int(anchor_points), contact_within=self.contact_within,
+                          template_choice=template_choice)
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -155,12 +162,13 @@ class RevolutionFrameModel(CrossPoseModel):
 
     #: only the templates kept for prediction and how they are carried over depend on them
     #: (:meth:`set_prediction_kwargs`)
-    prediction_kwargs = ("template_frame", "anchor", "anchor_points", "contact_within")
+    prediction_kwargs = ("template_frame", "anchor", "anchor_points", "contact_within", "template_choice")
 
     #: the options' values of the first version, whose checkpoints name none of them: :meth:`config` names an
     #: option only where it differs
     _FIRST = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256,
-              "template_frame": "view", "anchor": "origin", "anchor_points": 16, "contact_within": 0.5}
+              "template_frame": "view", "anchor": "origin", "anchor_points": 16, "contact_within": 0.5,
+              "template_choice": "nearest"}
 
     def _set_options(self, **options: Any) -> None:
         for key, value in options.items():
@@ -177,6 +185,15 @@ class RevolutionFrameModel(CrossPoseModel):
                              "has later views)")
 
     @staticmethod
+    def _check_template_choice(template_choice: str, a_input: str) -> None:
+        if template_choice not in ("nearest", "consensus"):
+            raise ValueError(f"RevolutionFrameModel: template_choice must be 'nearest' or 'consensus', got "
+                             f"{template_choice!r}")
+        if template_choice == "consensus" and a_input != "template":
+            raise ValueError("RevolutionFrameModel: template_choice='consensus' needs a_input='template' (only "
+                             "templates are chosen among)")
+
+    @staticmethod
     def _check_anchor(anchor: str, anchor_points: int, a_input: str, position: str, contact_within: float) -> None:
         if anchor not in ("origin", "contact"):
             raise ValueError(f"RevolutionFrameModel: anchor must be 'origin' or 'contact', got {anchor!r}")
@@ -191,8 +208,8 @@ class RevolutionFrameModel(CrossPoseModel):
                              f"(got {a_input!r} and {position!r}): the contact is the template's, measured on the axis")
 
     def set_prediction_kwargs(self, **kwargs: Any) -> None:
-        """Sets ``template_frame``, ``anchor``, ``anchor_points`` or ``contact_within`` on a trained model (observe
-        its training pairs again afterwards)."""
+        """Sets ``template_frame``, ``anchor``, ``anchor_points``, ``contact_within`` or ``template_choice`` on a
+        trained model (observe its training pairs again afterwards)."""
         super().set_prediction_kwargs(**{k: v for k, v in kwargs.items() if k not in self.prediction_kwargs})
         if "template_frame" in kwargs:
             self._check_template_frame(kwargs["template_frame"], self.a_input)
@@ -201,8 +218,11 @@ class RevolutionFrameModel(CrossPoseModel):
         self._check_anchor(anchor, anchor_points, self.a_input, self.position, within)
         self.template_frame = kwargs.get("template_frame", self.template_frame)
         self.anchor, self.anchor_points, self.contact_within = anchor, int(anchor_points), float(within)
+        if "template_choice" in kwargs:
+            self._check_template_choice(kwargs["template_choice"], self.a_input)
+            self.template_choice = kwargs["template_choice"]
         self._set_options(template_frame=self.template_frame, anchor=self.anchor, anchor_points=self.anchor_points,
-                          contact_within=self.contact_within)
+                          contact_within=self.contact_within, template_choice=self.template_choice)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -356,6 +376,36 @@ class RevolutionFrameModel(CrossPoseModel):
         touching = gap.mean(1) <= self.contact_within * r_t
         return torch.where(touching[:, None], contact - match, torch.zeros_like(match)).to(turned_a.dtype)
 
+    @staticmethod
+    def consensus_template(virtual_a: torch.Tensor) -> torch.Tensor:
+        """(B,) for ``template_choice="consensus"``: the template whose pose puts A's points (``virtual_a``
+        (B, K, N, 3): where each of the K templates' poses takes them) nearest where the others' put them, the
+        least sum of the mean point distances to the others (the medoid of the K poses)."""
+        d = (virtual_a[:, :, None] - virtual_a[:, None]).norm(dim=-1).mean(-1)  # (B, K, K)
+        return d.sum(-1).argmin(-1)
+
+    def _from_template(self, k: torch.Tensor, G: torch.Tensor, points_a: torch.Tensor, feats_a: torch.Tensor,
+                       points_b: torch.Tensor, feats_b: torch.Tensor) -> CrossPoseOutput:
+        """The prediction from template ``k`` (B,) per view: the inner model on the template and B, its pose
+        carried over to A (its correction ``C``, the contact's shift ``S``, then A's turn ``G`` (B, 4, 4))."""
+        R, t = G[:, :3, :3], G[:, :3, 3]
+        turned_a = points_a @ R.transpose(1, 2) + t[:, None]
+        ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
+        out = self.inner(ta, tf, points_b, feats_b)
+        C = self.template_correction[k].to(points_a.dtype)
+        C_inv = torch.linalg.inv(C)
+        S = torch.eye(4, dtype=points_a.dtype, device=points_a.device).repeat(len(k), 1, 1)
+        if self.anchor == "contact":
+            S[:, :3, 3] = self.contact_shift(ta, out.T_pred, C_inv, turned_a, points_b, self.template_handle[k])
+        T_pred = out.T_pred @ C @ S @ G
+        # where A's own points go is where the template's pose carries them
+        virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
+        # the inner model's Ṽ^B is on the template as it saw it: C⁻¹ into its own frame, S⁻¹, then G⁻¹
+        virtual_b = out.virtual_b @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
+        virtual_b = virtual_b - S[:, :3, 3][:, None]
+        return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(virtual_b - t[:, None]) @ R,
+                               weights_a=None, weights_b=out.weights_b)
+
     def forward(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
                 feats_b: torch.Tensor) -> CrossPoseOutput:
         """See :class:`~semcorr.contracts.model.CrossPoseModel`."""
@@ -364,22 +414,20 @@ class RevolutionFrameModel(CrossPoseModel):
         R, t = G[:, :3, :3], G[:, :3, 3]
         turned_a = points_a @ R.transpose(1, 2) + t[:, None]
         if not self.training and self.a_input == "template" and len(self.template_points_a):
-            k = self.nearest_template(turned_a)
-            ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
-            out = self.inner(ta, tf, points_b, feats_b)
-            C = self.template_correction[k].to(points_a.dtype)
-            C_inv = torch.linalg.inv(C)
-            S = torch.eye(4, dtype=points_a.dtype, device=points_a.device).repeat(len(k), 1, 1)
-            if self.anchor == "contact":
-                S[:, :3, 3] = self.contact_shift(ta, out.T_pred, C_inv, turned_a, points_b, self.template_handle[k])
-            T_pred = out.T_pred @ C @ S @ G
-            # where A's own points go is where the template's pose carries them
-            virtual_a = points_a @ T_pred[:, :3, :3].transpose(1, 2) + T_pred[:, :3, 3][:, None]
-            # the inner model's Ṽ^B is on the template as it saw it: C⁻¹ into its own frame, S⁻¹, then G⁻¹
-            virtual_b = out.virtual_b @ C_inv[:, :3, :3].transpose(1, 2) + C_inv[:, :3, 3][:, None]
-            virtual_b = virtual_b - S[:, :3, 3][:, None]
-            return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(virtual_b - t[:, None]) @ R,
-                                   weights_a=None, weights_b=out.weights_b)
+            if self.template_choice == "nearest" or len(self.template_points_a) == 1:
+                return self._from_template(self.nearest_template(turned_a), G, points_a, feats_a, points_b, feats_b)
+            B, K = len(points_a), len(self.template_points_a)
+            outs = [self._from_template(torch.full((B,), k, dtype=torch.long, device=points_a.device), G, points_a,
+                                        feats_a, points_b, feats_b) for k in range(K)]
+            pick = self.consensus_template(torch.stack([o.virtual_a for o in outs], 1))  # (B,)
+            rows = torch.arange(B, device=points_a.device)
+
+            def chosen(name: str) -> torch.Tensor | None:
+                values = [getattr(o, name) for o in outs]
+                return None if values[0] is None else torch.stack(values, 1)[rows, pick]
+
+            return CrossPoseOutput(T_pred=chosen("T_pred"), virtual_a=chosen("virtual_a"),
+                                   virtual_b=chosen("virtual_b"), weights_a=None, weights_b=chosen("weights_b"))
         out = self.inner(turned_a, feats_a, points_b, feats_b)
         virtual_b = (out.virtual_b - t[:, None]) @ R  # G⁻¹: back into A's given frame
         return CrossPoseOutput(T_pred=out.T_pred @ G, virtual_a=out.virtual_a, virtual_b=virtual_b,
