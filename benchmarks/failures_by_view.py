@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from semcorr.bench.script_args import parse_script_args
 from semcorr.paths import atomic_write_text
 
 #: a frame's handle direction further than this from the mug's (deg, about its axis) counts as off
@@ -86,22 +87,12 @@ def summarise(views: list[dict[str, Any]], outcomes: dict[str, list[float]]) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--" not in argv:
-        print("usage: failures_by_view.py --run DIR --out FILE.json [--method M] [--shots S] -- TASK [bench flags]",
-              file=sys.stderr)
-        return 2
-    cut = argv.index("--")
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, required=True, help="the `semcorr bench TASK --out` folder to read")
     ap.add_argument("--out", type=Path, required=True, help="JSON file to write")
     ap.add_argument("--method", default="semcorr-rev-whole")
     ap.add_argument("--shots", type=int, default=None, help="one shot count of the run (default: every one)")
-    ns = ap.parse_args(argv[:cut])
-    bench = argv[cut + 1:]
-    if not bench:
-        print("failures_by_view.py: give the task after --", file=sys.stderr)
-        return 2
+    ns, bench = parse_script_args(ap, argv)
     records = read_records(ns.run, ns.method, ns.shots)
     if not records:
         print(f"failures_by_view.py: no records of {ns.method} in {ns.run / 'runs' / ns.method}", file=sys.stderr)

@@ -27,13 +27,13 @@ import argparse
 import json
 import os
 import platform
-import sys
 from itertools import combinations
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from semcorr.bench.script_args import parse_script_args
 from semcorr.paths import atomic_write_text
 
 
@@ -176,9 +176,6 @@ def revolution_summary(errors: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    bench_argv = argv[argv.index("--") + 1:] if "--" in argv else []
-    own = argv[: argv.index("--")] if "--" in argv else argv
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ckpt", default=None,
                         help="a semcorr_vn checkpoint with invariant_frame object (without: the point frames only)")
@@ -186,9 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--redraw-views", type=int, default=5, help="views (the first test pairs) with redraw rows")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default=None, help="write the results as JSON here")
-    args = parser.parse_args(own)
-    if not bench_argv:
-        parser.error("give the bench run's task and flags after --, e.g. -- mug-rack --setting arbitrary")
+    args, bench_argv = parse_script_args(parser, argv)
     if args.draws < 2 or args.redraw_views < 0:
         parser.error("--draws must be >= 2 and --redraw-views >= 0")
 

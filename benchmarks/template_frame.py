@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from semcorr.bench.script_args import parse_script_args
 from semcorr.paths import atomic_write_text
 
 
@@ -49,20 +50,11 @@ def _stderr(v: list[float]) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--" not in argv:
-        print("usage: template_frame.py --run DIR --out FILE.json [--method M] -- TASK [bench flags]", file=sys.stderr)
-        return 2
-    cut = argv.index("--")
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", type=Path, required=True, help="the `semcorr bench TASK --out` folder to evaluate again")
     ap.add_argument("--out", type=Path, required=True, help="JSON file to write")
     ap.add_argument("--method", default="semcorr-rev-whole")
-    ns = ap.parse_args(argv[:cut])
-    bench = argv[cut + 1:]
-    if not bench:
-        print("template_frame.py: give the task after --", file=sys.stderr)
-        return 2
+    ns, bench = parse_script_args(ap, argv)
 
     import torch
 

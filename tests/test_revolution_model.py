@@ -490,8 +490,8 @@ def test_the_consensus_choice_carries_over_every_template_and_keeps_the_one_the_
     A; a prediction-only option named in the config; a value other than the two refused."""
     pa, pb = _pair()
     f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
-    views = [_move(pa, _rigid(8))[0, ::2],
-             torch.as_tensor(vessel_view(np.array([-0.3, 0.8, 0.5]), seed=3)[:300]) * 1.6,
+    views = [torch.as_tensor(vessel_view(np.array([-0.3, 0.8, 0.5]), seed=3)[:300]) * 1.6,
+             _move(pa, _rigid(8))[0, ::2],
              torch.as_tensor(vessel_view(np.array([0.6, -0.2, 0.6]), seed=5)[:300]) * 1.2]
     model = _model(**TEMPLATE, template_choice="consensus")
     assert model.config()["template_choice"] == "consensus"
@@ -499,8 +499,9 @@ def test_the_consensus_choice_carries_over_every_template_and_keeps_the_one_the_
     with torch.no_grad():
         out = model(pa, f0, pb, fb)
         G = model.turn_of_a(pa)
-        each = [model._from_template(torch.tensor([k]), G, pa, f0, pb, fb) for k in range(3)]
+        each = [model._from_template(torch.tensor([k]), G, _move(pa, G[0]), pa, pb, fb) for k in range(3)]
         pick = int(model.consensus_template(torch.stack([o.virtual_a for o in each], 1)))
+        assert pick != 0  # not merely the first template
         torch.testing.assert_close(out.T_pred, each[pick].T_pred)
         torch.testing.assert_close(out.virtual_b, each[pick].virtual_b)
         assert max(float((o.T_pred - each[0].T_pred).abs().max()) for o in each) > 1e-4  # the templates differ
@@ -509,6 +510,12 @@ def test_the_consensus_choice_carries_over_every_template_and_keeps_the_one_the_
         torch.testing.assert_close(nearest, each[int(model.nearest_template(_move(pa, G[0])))].T_pred)
     model.set_prediction_kwargs(template_choice="consensus")
     _assert_follows_a(model, pa, pb)
+    with torch.no_grad():  # the B·K passes in one batch: each view's row as it is alone
+        other = _move(pa, _rigid(5))[:, torch.randperm(pa.shape[1], generator=torch.Generator().manual_seed(0))]
+        both = model(torch.cat([pa, other]), f0.repeat(2, 1, 1), pb.repeat(2, 1, 1), fb.repeat(2, 1, 1))
+        torch.testing.assert_close(both.T_pred[:1], out.T_pred)
+        torch.testing.assert_close(both.T_pred[1:], model(other, f0, pb, fb).T_pred)
+        torch.testing.assert_close(both.virtual_b[1:], model(other, f0, pb, fb).virtual_b)
     one = _model(**TEMPLATE, template_choice="consensus")
     one.observe_training_pairs(views[:1], [torch.zeros(len(views[0]), 0)])
     with torch.no_grad():

@@ -177,21 +177,22 @@ class RevolutionFrameModel(CrossPoseModel):
                 self._config[key] = value
 
     @staticmethod
-    def _check_template_frame(template_frame: str, a_input: str) -> None:
-        if template_frame not in ("view", "views"):
-            raise ValueError(f"RevolutionFrameModel: template_frame must be 'view' or 'views', got {template_frame!r}")
-        if template_frame == "views" and a_input != "template":
-            raise ValueError("RevolutionFrameModel: template_frame='views' needs a_input='template' (only a template "
-                             "has later views)")
+    def _check_template_option(name: str, value: str, allowed: tuple[str, ...], a_input: str, why: str) -> None:
+        """``value`` one of ``allowed``; any but the first (the view's own) needs ``a_input='template'``."""
+        if value not in allowed:
+            raise ValueError(f"RevolutionFrameModel: {name} must be {' or '.join(map(repr, allowed))}, got {value!r}")
+        if value != allowed[0] and a_input != "template":
+            raise ValueError(f"RevolutionFrameModel: {name}={value!r} needs a_input='template' ({why})")
 
-    @staticmethod
-    def _check_template_choice(template_choice: str, a_input: str) -> None:
-        if template_choice not in ("nearest", "consensus"):
-            raise ValueError(f"RevolutionFrameModel: template_choice must be 'nearest' or 'consensus', got "
-                             f"{template_choice!r}")
-        if template_choice == "consensus" and a_input != "template":
-            raise ValueError("RevolutionFrameModel: template_choice='consensus' needs a_input='template' (only "
-                             "templates are chosen among)")
+    @classmethod
+    def _check_template_frame(cls, template_frame: str, a_input: str) -> None:
+        cls._check_template_option("template_frame", template_frame, ("view", "views"), a_input,
+                                   "only a template has later views")
+
+    @classmethod
+    def _check_template_choice(cls, template_choice: str, a_input: str) -> None:
+        cls._check_template_option("template_choice", template_choice, ("nearest", "consensus"), a_input,
+                                   "only templates are chosen among")
 
     @staticmethod
     def _check_anchor(anchor: str, anchor_points: int, a_input: str, position: str, contact_within: float) -> None:
@@ -384,13 +385,13 @@ class RevolutionFrameModel(CrossPoseModel):
         d = (virtual_a[:, :, None] - virtual_a[:, None]).norm(dim=-1).mean(-1)  # (B, K, K)
         return d.sum(-1).argmin(-1)
 
-    def _from_template(self, k: torch.Tensor, G: torch.Tensor, points_a: torch.Tensor, feats_a: torch.Tensor,
+    def _from_template(self, k: torch.Tensor, G: torch.Tensor, turned_a: torch.Tensor, points_a: torch.Tensor,
                        points_b: torch.Tensor, feats_b: torch.Tensor) -> CrossPoseOutput:
         """The prediction from template ``k`` (B,) per view: the inner model on the template and B, its pose
-        carried over to A (its correction ``C``, the contact's shift ``S``, then A's turn ``G`` (B, 4, 4))."""
+        carried over to A (its correction ``C``, the contact's shift ``S``, then A's turn ``G`` (B, 4, 4));
+        ``turned_a`` (B, N, 3) is ``points_a`` (B, N, 3) turned by ``G``."""
         R, t = G[:, :3, :3], G[:, :3, 3]
-        turned_a = points_a @ R.transpose(1, 2) + t[:, None]
-        ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_a.dtype)
+        ta, tf = self.template_points_a[k].to(points_a.dtype), self.template_feats_a[k].to(feats_b.dtype)
         out = self.inner(ta, tf, points_b, feats_b)
         C = self.template_correction[k].to(points_a.dtype)
         C_inv = torch.linalg.inv(C)
@@ -406,6 +407,23 @@ class RevolutionFrameModel(CrossPoseModel):
         return CrossPoseOutput(T_pred=T_pred, virtual_a=virtual_a, virtual_b=(virtual_b - t[:, None]) @ R,
                                weights_a=None, weights_b=out.weights_b)
 
+    def _from_consensus(self, G: torch.Tensor, turned_a: torch.Tensor, points_a: torch.Tensor,
+                        points_b: torch.Tensor, feats_b: torch.Tensor) -> CrossPoseOutput:
+        """``template_choice="consensus"``: every one of the K templates carried over to every view, as one batch
+        of B·K inner passes; per view the prediction of :meth:`consensus_template`'s choice."""
+        B, K = len(points_a), len(self.template_points_a)
+        rep = lambda x: x.repeat_interleave(K, 0)  # noqa: E731 — row b·K + k: view b, template k
+        k = torch.arange(K, device=points_a.device).repeat(B)
+        out = self._from_template(k, rep(G), rep(turned_a), rep(points_a), rep(points_b), rep(feats_b))
+        pick = self.consensus_template(out.virtual_a.unflatten(0, (B, K)))  # (B,)
+        rows = torch.arange(B, device=points_a.device) * K + pick
+
+        def chosen(x: torch.Tensor | None) -> torch.Tensor | None:
+            return None if x is None else x[rows]
+
+        return CrossPoseOutput(T_pred=chosen(out.T_pred), virtual_a=chosen(out.virtual_a),
+                               virtual_b=chosen(out.virtual_b), weights_a=None, weights_b=chosen(out.weights_b))
+
     def forward(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
                 feats_b: torch.Tensor) -> CrossPoseOutput:
         """See :class:`~semcorr.contracts.model.CrossPoseModel`."""
@@ -415,19 +433,8 @@ class RevolutionFrameModel(CrossPoseModel):
         turned_a = points_a @ R.transpose(1, 2) + t[:, None]
         if not self.training and self.a_input == "template" and len(self.template_points_a):
             if self.template_choice == "nearest" or len(self.template_points_a) == 1:
-                return self._from_template(self.nearest_template(turned_a), G, points_a, feats_a, points_b, feats_b)
-            B, K = len(points_a), len(self.template_points_a)
-            outs = [self._from_template(torch.full((B,), k, dtype=torch.long, device=points_a.device), G, points_a,
-                                        feats_a, points_b, feats_b) for k in range(K)]
-            pick = self.consensus_template(torch.stack([o.virtual_a for o in outs], 1))  # (B,)
-            rows = torch.arange(B, device=points_a.device)
-
-            def chosen(name: str) -> torch.Tensor | None:
-                values = [getattr(o, name) for o in outs]
-                return None if values[0] is None else torch.stack(values, 1)[rows, pick]
-
-            return CrossPoseOutput(T_pred=chosen("T_pred"), virtual_a=chosen("virtual_a"),
-                                   virtual_b=chosen("virtual_b"), weights_a=None, weights_b=chosen("weights_b"))
+                return self._from_template(self.nearest_template(turned_a), G, turned_a, points_a, points_b, feats_b)
+            return self._from_consensus(G, turned_a, points_a, points_b, feats_b)
         out = self.inner(turned_a, feats_a, points_b, feats_b)
         virtual_b = (out.virtual_b - t[:, None]) @ R  # G⁻¹: back into A's given frame
         return CrossPoseOutput(T_pred=out.T_pred @ G, virtual_a=out.virtual_a, virtual_b=virtual_b,
