@@ -773,3 +773,22 @@ def test_prediction_only_model_arguments_reuse_the_checkpoint_and_observe_its_pa
     module = load_checkpoint(ckpt)  # as trained: the view's frame, its template's correction the identity
     assert module.model.template_frame == "view" and module.model.anchor == "contact"
     torch.testing.assert_close(module.model.template_correction, torch.eye(4)[None])
+
+
+def test_a_methods_own_model_arguments_go_over_the_profiles_and_into_its_training_key():
+    """``semcorr-rev-ab-whole`` is ``semcorr_rev`` with B turned into its frame too: the profile's arguments for
+    the model with the method's own over them, in its training key (its own checkpoints) and in the run's
+    training settings, which say nothing of them for a run without such a method."""
+    from semcorr.bench.command import parse
+
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--methods", "semcorr-rev-whole,semcorr-rev-ab-whole",
+                                "--out", "x"])
+    train, prediction = cfg.model_kwargs("semcorr-rev-ab-whole")
+    assert train == {**cfg.model_kwargs("semcorr-rev-whole")[0], "b_frame": "revolution"}
+    assert prediction == cfg.model_kwargs("semcorr-rev-whole")[1]
+    assert "b_frame" not in cfg.profile.model_kwargs["semcorr_rev"]  # the profile itself is not changed
+    assert cfg.train_key("semcorr-rev-ab-whole")["model_kwargs"]["b_frame"] == "revolution"
+    assert "b_frame" not in cfg.train_key("semcorr-rev-whole")["model_kwargs"]
+    assert cfg.training_settings()["method_model_kwargs"] == {"semcorr-rev-ab-whole": {"b_frame": "revolution"}}
+    plain, _ = parse("mug-pour", ["--profile", "smoke", "--methods", "semcorr-rev-whole", "--out", "x"])
+    assert "method_model_kwargs" not in plain.training_settings()

@@ -48,19 +48,35 @@ def _rigid(seed: int) -> torch.Tensor:
     return G
 
 
-def _assert_follows_a(model, pa, pb, seeds=(1, 2, 3)):
+def _assert_pose_close(T: torch.Tensor, expected: torch.Tensor, atol: float = 1e-5) -> None:
+    """(4, 4) ``T`` within 1e-4 (geodesic) and ``atol`` (translation) of ``expected``."""
+    assert float(geodesic_distance(T[None, :3, :3], expected[None, :3, :3])) <= 1e-4
+    assert float((T[:3, 3] - expected[:3, 3]).abs().max()) <= atol
+
+
+def _assert_follows(model, pa, pb, part: str = "a", seeds=(1, 2, 3)) -> None:
+    """``part="a"``, A moved by G: ``T(G·A, B) = T(A, B) G⁻¹``, where A goes (B's frame) stays, Ṽ^B moves with A;
+    ``"b"``: ``T(A, G·B) = G T(A, B)``, where A goes moves with B, Ṽ^B (A's frame) stays; ``"scene"``, both:
+    ``T(G·A, G·B) = G T(A, B) G⁻¹``."""
     f0 = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype)
     fb = torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
     with torch.no_grad():
         out = model(pa, f0, pb, fb)
         for seed in seeds:
             G = _rigid(seed)
-            moved = model(_move(pa, G), f0, pb, fb)
-            expected = out.T_pred[0] @ torch.linalg.inv(G)  # T(G·A, B) = T(A, B) G⁻¹
-            assert float(geodesic_distance(moved.T_pred[:, :3, :3], expected[None, :3, :3])) <= 1e-4
-            assert float((moved.T_pred[0, :3, 3] - expected[:3, 3]).abs().max()) <= 1e-5
-            torch.testing.assert_close(moved.virtual_a, out.virtual_a, atol=1e-5, rtol=0)  # where A goes: B's frame
-            torch.testing.assert_close(moved.virtual_b, _move(out.virtual_b, G), atol=1e-5, rtol=0)
+            moved = model(_move(pa, G) if part != "b" else pa, f0, _move(pb, G) if part != "a" else pb, fb)
+            T = out.T_pred[0]
+            expected = {"a": T @ torch.linalg.inv(G), "b": G @ T, "scene": G @ T @ torch.linalg.inv(G)}[part]
+            _assert_pose_close(moved.T_pred[0], expected)
+            if part != "scene":
+                a_goes, b_seen = ((out.virtual_a, _move(out.virtual_b, G)) if part == "a"
+                                  else (_move(out.virtual_a, G), out.virtual_b))
+                torch.testing.assert_close(moved.virtual_a, a_goes, atol=1e-5, rtol=0)
+                torch.testing.assert_close(moved.virtual_b, b_seen, atol=1e-5, rtol=0)
+
+
+def _assert_follows_a(model, pa, pb, seeds=(1, 2, 3)):
+    _assert_follows(model, pa, pb, "a", seeds)
 
 
 def test_registered_under_both_names_and_rebuilt_from_its_config():
@@ -524,3 +540,50 @@ def test_the_consensus_choice_carries_over_every_template_and_keeps_the_one_the_
         model.set_prediction_kwargs(template_choice="mean")
     with pytest.raises(ValueError, match="needs a_input='template'"):
         create_model("semcorr_rev", feature_dim=0, template_choice="consensus")
+
+
+def _vessel_b(seed: int = 4) -> torch.Tensor:
+    """B, a second vessel's view (its frame's cues in view), float64, (1, 300, 3)."""
+    b = vessel_view(np.array([-0.4, 0.3, 0.8]), seed=seed)[:300] * 1.3 + np.array([-0.1, 0.05, 0.0])
+    return torch.as_tensor(b)[None]
+
+
+def _assert_follows_b(model, pa, pb, seeds=(1, 2, 3)):
+    _assert_follows(model, pa, pb, "b", seeds)
+    _assert_follows(model, pa, pb, "scene", seeds)
+
+
+@pytest.mark.parametrize("kind", ["view", "template"])
+def test_with_b_in_its_frame_the_prediction_follows_any_motion_of_b_and_of_the_whole_scene(kind):
+    """``b_frame="revolution"`` (B a vessel too): B is turned into its own frame before the inner model and the
+    answer turned back, so the prediction follows rigid motions of B, and of A and B together, for any weights,
+    as it follows A's (untrained, and after 20 steps towards a goal); with B as given (``"world"``) it does
+    not: the check can fail."""
+    pa, _ = _pair()
+    pb = _vessel_b()
+    kw = {**(TEMPLATE if kind == "template" else POSITIONS["frame"]), "b_frame": "revolution"}
+    model = _model(**kw)
+    assert model.config()["b_frame"] == "revolution" and "b_frame" not in _model(**POSITIONS["frame"]).config()
+    assert create_model("semcorr_rev", **model.config()).b_frame == "revolution"
+    f0, fb = torch.zeros(1, pa.shape[1], 0, dtype=pa.dtype), torch.zeros(1, pb.shape[1], 0, dtype=pb.dtype)
+    if kind == "template":  # its templates from other views of vessels, then exact in A as well
+        views = [_move(pa, _rigid(8))[0, ::2], torch.as_tensor(vessel_view(np.array([0.6, -0.2, 0.6]), seed=5)[:300])]
+        model.observe_training_pairs(views, [torch.zeros(len(v), 0) for v in views])
+    _assert_follows_b(model, pa, pb)
+    _assert_follows_a(model, pa, pb)
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    goal = _rigid(7)
+    for _ in range(20):
+        loss = (model(pa, f0, pb, fb).virtual_a - _move(pa, goal)).square().sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    _assert_follows_b(model.eval(), pa, pb)
+    world = _model(**{k: v for k, v in kw.items() if k != "b_frame"})
+    if kind == "template":
+        world.observe_training_pairs(views, [torch.zeros(len(v), 0) for v in views])
+    with pytest.raises(AssertionError):
+        _assert_follows_b(world, pa, pb, seeds=(1,))
+    with pytest.raises(ValueError, match="b_frame must be 'world' or 'revolution'"):
+        create_model("semcorr_rev", feature_dim=0, b_frame="rack")

@@ -109,13 +109,14 @@ class BenchConfig:
         return 0 if m.whole_objects else reestimate_rounds(m.features, self.reestimate, m.objects)
 
     def model_kwargs(self, method: str) -> tuple[dict[str, Any], dict[str, Any]]:
-        """``method``'s model arguments in the profile, split into those its training depends on and those only
-        its prediction does (the model class's ``prediction_kwargs``: a checkpoint trained with other values is
-        reused, set to these, its training pairs observed again)."""
+        """``method``'s model arguments (the profile's for its model, then the method's own over them), split into
+        those its training depends on and those only its prediction does (the model class's
+        ``prediction_kwargs``: a checkpoint trained with other values is reused, set to these, its training pairs
+        observed again)."""
         from semcorr.bench.oneshot import model_prediction_kwargs
 
         model = METHODS[method].model
-        kwargs = self.profile.model_kwargs.get(model, {})
+        kwargs = {**self.profile.model_kwargs.get(model, {}), **METHODS[method].model_kwargs}
         later = set(model_prediction_kwargs(model)) & set(kwargs)
         return ({k: v for k, v in kwargs.items() if k not in later}, {k: kwargs[k] for k in sorted(later)})
 
@@ -166,12 +167,15 @@ class BenchConfig:
 
     def training_settings(self) -> dict[str, Any]:
         """The training settings every method of the run shares, besides the steps and the contact threshold
-        (``results.json``'s ``training``; the model arguments of the run's models only): so runs can be told apart by them without their per-seed records."""
+        (``results.json``'s ``training``; the model arguments of the run's models only, and those its methods set
+        over them): so runs can be told apart by them without their per-seed records."""
         p = self.profile
         models = {METHODS[m].model for m in self.methods if m in METHODS}
+        own = {m: dict(METHODS[m].model_kwargs) for m in self.methods if m in METHODS and METHODS[m].model_kwargs}
         return {"batch_size": p.batch_size, "num_points": p.num_points, "lr": p.lr, "view_augment": p.view_augment,
                 "scale_augment": p.scale_augment,
                 "model_kwargs": {k: v for k, v in p.model_kwargs.items() if k in models},
+                **({"method_model_kwargs": own} if own else {}),  # absent when none: earlier results compare equal
                 **({"loss_weights": p.loss_weights} if p.loss_weights else {})}
 
     def task_plugin(self):

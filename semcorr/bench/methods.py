@@ -17,13 +17,16 @@ class Method:
     """A benchmarked method: a model plugin, whether it gets the backbone's features, and whether it sees
     the whole objects (as TAX-Pose does: no region of interaction in training, no part matcher and no
     region re-estimation on the test pairs) instead of the regions of interaction, or (``region_cue``) the whole
-    objects with the regions of interaction as a per-point cue channel (a part matcher's on the test pairs)."""
+    objects with the regions of interaction as a per-point cue channel (a part matcher's on the test pairs).
+    ``model_kwargs``: the model's arguments this method sets over the profile's (two methods of one model that
+    differ in them, e.g. which objects it turns into their own frames)."""
 
     model: str
     features: bool
     label: str
     whole_objects: bool = False
     region_cue: bool = False
+    model_kwargs: dict = field(default_factory=dict)
 
     @property
     def objects(self) -> str:
@@ -56,6 +59,10 @@ METHODS: dict[str, Method] = {
                                                     "objects", whole_objects=True),
     "semcorr-rev-whole": Method("semcorr_rev", False, "Our model, geometry only, on the whole objects, A turned into "
                                                       "its revolution frame", whole_objects=True),
+    # for a manipulandum that is itself a vessel with a handle (Mug-Pour's second mug; not a rack)
+    "semcorr-rev-ab-whole": Method("semcorr_rev", False, "Our model, geometry only, on the whole objects, A and B "
+                                                         "each turned into its revolution frame", whole_objects=True,
+                                   model_kwargs={"b_frame": "revolution"}),
 }
 
 

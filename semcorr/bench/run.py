@@ -60,7 +60,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                             backbone_kwargs=p.model_backbone()[1] if m.features else {},
                             model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
-                            model_kwargs=dict(p.model_kwargs.get(m.model, {})), seed=seed, setting=cfg.setting,
+                            model_kwargs={**cfg.model_kwargs(method)[0], **cfg.model_kwargs(method)[1]}, seed=seed,
+                            setting=cfg.setting,
                             view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
                             yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),
                             wandb_command=f"bench {cfg.task}", wandb_group=f"bench-{ws.out.resolve().name}")

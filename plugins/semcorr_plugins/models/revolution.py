@@ -15,9 +15,17 @@ gets ``A' = (A − μ) Fᵀ + μ`` (A turned about its centroid into its frame) 
 in A's turned frame) turned back by ``G⁻¹``. The frame follows rotations of A (``F(R·A) = F(A) Rᵀ``), so ``A'``
 is the same for every pose of A and ``T(R·A, B) = T(A, B) R⁻¹``, for any weights of the inner model, to the
 frame search's precision, wherever the view shows the frame's cues (the handle, and the far wall inside or
-the bottom for the axis's sign; ``info`` of the frame). Moving B, or the whole scene, is the inner model's
-business (the framework's up-frame and yaw augmentation, as for ``semcorr``), so the model does not claim
-``se3_equivariant``. The frame is computed without gradient (a search, not a layer).
+the bottom for the axis's sign; ``info`` of the frame). With ``b_frame="world"`` moving B, or the whole scene, is
+the inner model's business (the framework's up-frame and yaw augmentation, as for ``semcorr``), so the model
+does not claim ``se3_equivariant``. The frame is computed without gradient (a search, not a layer).
+
+**Where B is seen from.** ``b_frame="revolution"``, for a manipulandum that is itself a vessel with a handle
+(Mug-Pour's second mug): B is turned into its own revolution frame ``H`` (as A is, the same search and
+``position``) before the inner model, and its answer turned back, ``T = H⁻¹ T_H`` (where A goes back by ``H⁻¹``;
+``Ṽ^B``, in A's frame, as it is). The prediction then follows rigid motions of B, and of the whole scene, as it
+follows A's, and demonstrations whose B stood at other yaws, or was another mug, show the inner model the same
+relation: a pour over the side away from B's handle is at the same place in B's frame in every one of them.
+A manipulandum without an axis of revolution (a rack) keeps ``"world"``.
 
 **Where A is put.** ``position="keep"``: A is turned about its centroid and stays where it is, as above.
 ``position="frame"``: A is moved into its frame entirely, its frame's origin (the axis's point halfway between
@@ -109,7 +117,8 @@ class RevolutionFrameModel(CrossPoseModel):
     its pose is carried over at the origin. ``template_choice``: which template a view gets where there are
     several, ``"nearest"`` (the one nearest it in shape, :meth:`nearest_template`) or ``"consensus"`` (every
     template's pose carried over, then the one nearest the others', :meth:`consensus_template`: K inner passes
-    instead of one)."""
+    instead of one). ``b_frame``: B as given (``"world"``) or turned into its own revolution frame
+    (``"revolution"``, :meth:`turn_of_b`; for a manipulandum that is a vessel; see the module's docstring)."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
@@ -117,7 +126,8 @@ class RevolutionFrameModel(CrossPoseModel):
                  a_input: Literal["view", "template"] = "view", template_points: int = 256,
                  template_frame: Literal["view", "views"] = "view", anchor: Literal["origin", "contact"] = "origin",
                  anchor_points: int = 16, contact_within: float = 0.5,
-                 template_choice: Literal["nearest", "consensus"] = "nearest") -> None:
+                 template_choice: Literal["nearest", "consensus"] = "nearest",
+                 b_frame: Literal["world", "revolution"] = "world") -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -130,6 +140,8 @@ class RevolutionFrameModel(CrossPoseModel):
             raise ValueError(f"RevolutionFrameModel: train_search must be 'exact' or 'fast', got {train_search!r}")
         if a_input not in ("view", "template"):
             raise ValueError(f"RevolutionFrameModel: a_input must be 'view' or 'template', got {a_input!r}")
+        if b_frame not in ("world", "revolution"):
+            raise ValueError(f"RevolutionFrameModel: b_frame must be 'world' or 'revolution', got {b_frame!r}")
         self._check_template_frame(template_frame, a_input)
         self._check_anchor(anchor, anchor_points, a_input, position, contact_within)
         self._check_template_choice(template_choice, a_input)
@@ -143,10 +155,11 @@ class RevolutionFrameModel(CrossPoseModel):
         self.position, self.train_search, self.a_input = position, train_search, a_input
         self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
         self.contact_within, self.template_choice = float(contact_within), template_choice
+        self.b_frame = b_frame
         self._set_options(position=position, train_search=train_search, a_input=a_input,
                           template_points=int(template_points), template_frame=template_frame, anchor=anchor,
                           anchor_points=int(anchor_points), contact_within=self.contact_within,
-                          template_choice=template_choice)
+                          template_choice=template_choice, b_frame=b_frame)
         # the training pairs' A in their frames (K, template_points, 3) and their features (K, template_points, C);
         # in the checkpoint only where they are used
         keep = a_input == "template"
@@ -168,7 +181,7 @@ class RevolutionFrameModel(CrossPoseModel):
     #: option only where it differs
     _FIRST = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256,
               "template_frame": "view", "anchor": "origin", "anchor_points": 16, "contact_within": 0.5,
-              "template_choice": "nearest"}
+              "template_choice": "nearest", "b_frame": "world"}
 
     def _set_options(self, **options: Any) -> None:
         for key, value in options.items():
@@ -319,6 +332,11 @@ class RevolutionFrameModel(CrossPoseModel):
         (``position="frame"``: moved into it, its origin onto the origin)."""
         return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")[0]
 
+    def turn_of_b(self, points_b: torch.Tensor) -> torch.Tensor:
+        """(B, 4, 4) ``H``: B's points (B, M, 3) into B's own revolution frame, as :meth:`turn_of_a` turns A's
+        (``b_frame="revolution"``, for a manipulandum that is a vessel with a handle)."""
+        return self._frame_turn(points_b, fast=self.training and self.train_search == "fast")[0]
+
     def nearest_template(self, turned_a: torch.Tensor) -> torch.Tensor:
         """(B,) index of the template nearest each view already in its frame (B, N, 3): the mean distance from
         the view's points to the template's nearest point, each template in its own frame (its correction's
@@ -428,6 +446,22 @@ class RevolutionFrameModel(CrossPoseModel):
                 feats_b: torch.Tensor) -> CrossPoseOutput:
         """See :class:`~semcorr.contracts.model.CrossPoseModel`."""
         _check_inputs("RevolutionFrameModel", self.feature_dim, points_a, feats_a, points_b, feats_b)
+        if self.b_frame == "world":
+            return self._forward_a(points_a, feats_a, points_b, feats_b)
+        # B in its own frame too: the prediction there, ``T = H⁻¹ T_H``; where A goes back by ``H⁻¹`` (Ṽ^B is
+        # in A's frame, unchanged)
+        H = self.turn_of_b(points_b).to(points_b.dtype)
+        R, t = H[:, :3, :3], H[:, :3, 3]
+        out = self._forward_a(points_a, feats_a, points_b @ R.transpose(1, 2) + t[:, None], feats_b)
+        H_inv = torch.eye(4, dtype=H.dtype, device=H.device).repeat(len(H), 1, 1)
+        H_inv[:, :3, :3] = R.transpose(1, 2)
+        H_inv[:, :3, 3] = -(R.transpose(1, 2) @ t[..., None])[..., 0]
+        return CrossPoseOutput(T_pred=H_inv @ out.T_pred, virtual_a=(out.virtual_a - t[:, None]) @ R,
+                               virtual_b=out.virtual_b, weights_a=out.weights_a, weights_b=out.weights_b)
+
+    def _forward_a(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
+                   feats_b: torch.Tensor) -> CrossPoseOutput:
+        """The prediction with A turned into its frame and B as given (B, N, 3) / (B, M, 3)."""
         G = self.turn_of_a(points_a).to(points_a.dtype)
         R, t = G[:, :3, :3], G[:, :3, 3]
         turned_a = points_a @ R.transpose(1, 2) + t[:, None]
