@@ -46,7 +46,8 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         return [ws.pair(i, m.features, m.objects) for i in chosen]
 
     # how the model predicts, as this run's arguments say; those it does not name at the model's defaults
-    prediction_kwargs = {**model_prediction_defaults(m.model), **cfg.model_kwargs(method)[1]}
+    train_kwargs, run_prediction_kwargs = cfg.model_kwargs(method)
+    prediction_kwargs = {**model_prediction_defaults(m.model), **run_prediction_kwargs}
     if trained is not None:  # the training pairs are not built again: only their names are recorded
         module = module if module is not None else load_checkpoint(run_dir / "model.ckpt")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
@@ -60,7 +61,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                             backbone_kwargs=p.model_backbone()[1] if m.features else {},
                             model_features=m.features, model=m.model,
                             steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
-                            model_kwargs={**cfg.model_kwargs(method)[0], **cfg.model_kwargs(method)[1]}, seed=seed,
+                            model_kwargs={**train_kwargs, **run_prediction_kwargs}, seed=seed,
                             setting=cfg.setting,
                             view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
                             yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),

@@ -81,7 +81,7 @@ from typing import Any, Literal
 import torch
 
 from semcorr.contracts.model import CrossPoseModel, CrossPoseOutput
-from semcorr.geometry import local_normals
+from semcorr.geometry import invert_transform, local_normals, transform_points
 from semcorr.perception.revolution import revolution_frame
 from semcorr.registry import create_model
 from semcorr_plugins.models.semcorr import _check_inputs
@@ -451,12 +451,9 @@ class RevolutionFrameModel(CrossPoseModel):
         # B in its own frame too: the prediction there, ``T = H⁻¹ T_H``; where A goes back by ``H⁻¹`` (Ṽ^B is
         # in A's frame, unchanged)
         H = self.turn_of_b(points_b).to(points_b.dtype)
-        R, t = H[:, :3, :3], H[:, :3, 3]
-        out = self._forward_a(points_a, feats_a, points_b @ R.transpose(1, 2) + t[:, None], feats_b)
-        H_inv = torch.eye(4, dtype=H.dtype, device=H.device).repeat(len(H), 1, 1)
-        H_inv[:, :3, :3] = R.transpose(1, 2)
-        H_inv[:, :3, 3] = -(R.transpose(1, 2) @ t[..., None])[..., 0]
-        return CrossPoseOutput(T_pred=H_inv @ out.T_pred, virtual_a=(out.virtual_a - t[:, None]) @ R,
+        H_inv = invert_transform(H)
+        out = self._forward_a(points_a, feats_a, transform_points(H, points_b), feats_b)
+        return CrossPoseOutput(T_pred=H_inv @ out.T_pred, virtual_a=transform_points(H_inv, out.virtual_a),
                                virtual_b=out.virtual_b, weights_a=out.weights_a, weights_b=out.weights_b)
 
     def _forward_a(self, points_a: torch.Tensor, feats_a: torch.Tensor, points_b: torch.Tensor,
