@@ -9,15 +9,22 @@ their training pairs again) instead of training. Copy a finished run first, so b
         --methods semcorr-rev-whole,semcorr-whole,taxpose --max-points 256 --jobs 2 --out RUN-origin
 
 The records of the other methods are kept as they are (their keys do not change). Values are YAML
-(``anchor_points=8`` is a number). Only the model's declared prediction-only arguments are accepted.
+(``anchor_points=8`` is a number). Only the model's declared prediction-only arguments are accepted. The values
+go over every profile's arguments for the model and over those a method of it sets itself.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import yaml
+
+from semcorr.bench.script_args import parse_script_args
 
 
 def parse_settings(model: str, items: list[str]) -> dict[str, Any]:
@@ -38,31 +45,40 @@ def parse_settings(model: str, items: list[str]) -> dict[str, Any]:
     return settings
 
 
-def override(model: str, settings: dict[str, Any]) -> None:
-    """Sets ``settings`` on ``model``'s arguments in every bench profile (in this process)."""
-    from semcorr.bench.methods import PROFILES
+@contextlib.contextmanager
+def overridden(model: str, settings: dict[str, Any]) -> Iterator[None]:
+    """Within the block, ``settings`` over ``model``'s arguments in every bench profile and in every method of
+    that model that sets one of them itself (a method's own arguments go over its profile's, so setting the
+    profile's alone would not reach it); both as they were afterwards (in this process)."""
+    from semcorr.bench.methods import METHODS, PROFILES
 
-    for profile in PROFILES.values():
-        if model in profile.model_kwargs:
-            profile.model_kwargs[model] = {**profile.model_kwargs[model], **settings}
+    profiles = {name: dict(p.model_kwargs[model]) for name, p in PROFILES.items() if model in p.model_kwargs}
+    methods = {name: m for name, m in METHODS.items() if m.model == model and set(m.model_kwargs) & set(settings)}
+    try:
+        for name in profiles:
+            PROFILES[name].model_kwargs[model] = {**profiles[name], **settings}
+        for name, m in methods.items():
+            METHODS[name] = replace(m, model_kwargs={**m.model_kwargs, **settings})
+        yield
+    finally:
+        for name, kwargs in profiles.items():
+            PROFILES[name].model_kwargs[model] = kwargs
+        METHODS.update(methods)
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--" not in argv or argv.index("--") < 2:
-        print("usage: prediction_kwargs.py MODEL KEY=VALUE [KEY=VALUE ...] -- TASK [bench flags]", file=sys.stderr)
-        return 2
-    split = argv.index("--")
-    model, items, bench = argv[0], argv[1:split], argv[split + 1:]
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("model", help="the registered model whose prediction-only arguments to set (semcorr_rev)")
+    parser.add_argument("settings", nargs="+", metavar="KEY=VALUE", help="its arguments, values YAML")
+    args, bench = parse_script_args(parser, argv, example="mug-pour --shots 1 --out RUN-COPY")
     try:
-        settings = parse_settings(model, items)
+        settings = parse_settings(args.model, args.settings)
     except (ValueError, yaml.YAMLError) as exc:
-        print(f"prediction_kwargs.py: {exc}", file=sys.stderr)
-        return 2
-    override(model, settings)
+        parser.error(str(exc))
     from semcorr.cli import main as semcorr_main
 
-    return int(semcorr_main(["bench", *bench]) or 0)
+    with overridden(args.model, settings):
+        return int(semcorr_main(["bench", *bench]) or 0)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 from scripts import benchmark_script
@@ -20,8 +21,36 @@ def test_only_declared_prediction_arguments_are_taken_and_values_are_yaml():
         script.parse_settings("semcorr_rev", ["levels=3"])
     with pytest.raises(ValueError, match="give KEY=VALUE"):
         script.parse_settings("semcorr_rev", ["anchor"])
-    assert script.main(["semcorr_rev", "levels=3", "--", "mug-rack"]) == 2
-    assert script.main(["semcorr_rev", "anchor=contact"]) == 2  # no bench arguments
+    for argv, message in ((["semcorr_rev", "levels=3", "--", "mug-rack"], "'levels' is not a prediction-only"),
+                          (["semcorr_rev", "anchor=contact"], "after --"),  # no bench arguments
+                          (["semcorr_rev", "--", "mug-rack"], "KEY=VALUE")):
+        with pytest.raises(SystemExit) as exit_:
+            script.main(argv)
+        assert exit_.value.code == 2
+
+
+def test_the_setting_reaches_methods_that_set_the_argument_themselves_and_is_undone_after(monkeypatch):
+    """A method's own model arguments go over its profile's: the script sets the value there too, and puts
+    profiles and methods back as they were."""
+    from semcorr.bench.command import parse
+    from semcorr.bench.methods import METHODS, PROFILES
+
+    own = replace(METHODS["semcorr-rev-whole"], model_kwargs={"anchor": "origin", "b_frame": "revolution"})
+    monkeypatch.setitem(METHODS, "rev-own-anchor", own)
+
+    def cfg():  # the bench's configuration as the script's bench command parses it
+        return parse("mug-rack", ["--profile", "smoke", "--methods", "rev-own-anchor,semcorr-rev-whole",
+                                  "--out", "unused"])[0]
+
+    before = {name: dict(p.model_kwargs["semcorr_rev"]) for name, p in PROFILES.items()}
+    assert cfg().model_kwargs("rev-own-anchor")[1]["anchor"] == "origin"
+    with _script().overridden("semcorr_rev", {"anchor": "contact"}):
+        for method in ("rev-own-anchor", "semcorr-rev-whole"):
+            assert cfg().model_kwargs(method)[1]["anchor"] == "contact"
+        assert METHODS["rev-own-anchor"].model_kwargs["b_frame"] == "revolution"
+    assert METHODS["rev-own-anchor"] is own
+    assert cfg().model_kwargs("rev-own-anchor")[1]["anchor"] == "origin"
+    assert {name: p.model_kwargs["semcorr_rev"] for name, p in PROFILES.items()} == before
 
 
 @pytest.mark.slow
@@ -37,9 +66,7 @@ def test_the_run_is_evaluated_again_with_the_setting(tmp_path, monkeypatch):
     record_path = out / "runs" / "semcorr-rev-whole" / "shots1" / "seed0.json"
     assert "anchor" not in json.loads(record_path.read_text())["config"]["prediction_kwargs"]
     before = dict(PROFILES["smoke"].model_kwargs["semcorr_rev"])
-    try:
-        assert _script().main(["semcorr_rev", "anchor=contact", "--", *args]) == 0
-    finally:
-        PROFILES["smoke"].model_kwargs["semcorr_rev"] = before
+    assert _script().main(["semcorr_rev", "anchor=contact", "--", *args]) == 0
+    assert PROFILES["smoke"].model_kwargs["semcorr_rev"] == before
     record = json.loads(record_path.read_text())
     assert record["checkpoint_reused"] and record["config"]["prediction_kwargs"]["anchor"] == "contact"
