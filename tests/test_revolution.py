@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from semcorr.geometry import local_normals
 from semcorr.perception.revolution import axis_of_revolution, revolution_frame
-from vessels import FLOOR, HEIGHT, R_OUT, WALL, in_camera, vessel_view
+from vessels import HEIGHT, R_OUT, in_camera, vessel_view
 
 def _fit_frame(points: np.ndarray):
     p = torch.as_tensor(points, dtype=torch.float64)[None]
@@ -87,35 +87,6 @@ def test_missing_cues_are_reported_and_a_hidden_handle_is_behind_the_body():
     assert not bool(info["far_side"][0]) and not bool(info["bottom"][0])
     in_body = frame[0].numpy() @ R
     assert in_body[0, 0] > np.cos(np.radians(10.0))
-
-
-def test_a_handle_that_only_peeks_out_beside_the_body_counts():
-    """A handle nearly behind the body shows a few points beside it (three or four of a 256-point view): one
-    percent of the points is a handle, and x points to it; fewer than that is not."""
-    pts, R, _ = in_camera(vessel_view(np.array([0.3, 0.9, 0.3])), 4)
-    body = (pts - np.array([0.1, -0.05, 0.6])) @ R
-    on_handle = body[:, 0] > R_OUT + 0.012
-    keep = np.flatnonzero(~on_handle)
-    few = np.flatnonzero(on_handle)[:5]
-    n = len(keep) + 5
-    assert len(few) == 5 and int(0.01 * n) <= 5 < int(0.02 * n)  # counted at one percent, not at two
-    frame, _, info = _fit_frame(pts[np.concatenate([keep, few])])
-    assert bool(info["handle"][0])
-    assert (frame[0].numpy() @ R)[0, 0] > np.cos(np.radians(15.0))
-    _, _, info = _fit_frame(pts[np.concatenate([keep, few[:2]])])  # under three points: stray ones
-    assert not bool(info["handle"][0])
-
-
-def test_a_hidden_handle_is_behind_the_outer_wall_in_view_whatever_of_the_inside_shows():
-    """Seen from above with the handle behind the body, the inside shows through the opening; where only part
-    of it is in view (a side of it lost), the guess of the handle's direction stays behind the outer wall."""
-    body = vessel_view(np.array([-0.8, 0.0, 0.6]), handle=False, seed=5)
-    inside = (np.linalg.norm(body[:, :2], axis=1) < R_OUT - 0.5 * WALL) & (body[:, 2] > FLOOR + 0.002)
-    body = body[~(inside & (body[:, 1] > 0.0))]
-    pts, R, _ = in_camera(body, 6)
-    frame, _, info = _fit_frame(pts)
-    assert not bool(info["handle"][0]) and bool(info["far_side"][0])
-    assert (frame[0].numpy() @ R)[0, 0] > np.cos(np.radians(5.0))
 
 
 def test_degenerate_and_bad_input():

@@ -169,7 +169,7 @@ def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 
 def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: float = 1.3, near_axis: float = 0.5,
-                     far_side: float = 0.3, min_points: int = 3, handle_fraction: float = 0.01, levels: int = 10,
+                     far_side: float = 0.3, min_points: int = 3, handle_fraction: float = 0.02, levels: int = 10,
                      grid: int = 1024, grid_points: int = 128, extent_quantile: float = 0.02, eps: float = 1e-9
                      ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """A frame on a vessel with a handle from one view: rows (B, 3, 3) ``x`` (towards the handle), ``y``,
@@ -183,8 +183,7 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     is the median distance from the axis of its wall (the points the axis explains whose normals are more
     across the axis than along it). The handle's points are those farther from the axis than ``outside`` ×
     that radius that the axis does not explain (their weight in the fit under half the largest), at least
-    ``handle_fraction`` of the points (and ``min_points``; a handle that only peeks out beside the body, nearly
-    behind it, gives a view of 256 points three or four); ``x`` is their mean direction from the axis. The
+    ``handle_fraction`` of the points (and ``min_points``); ``x`` is their mean direction from the axis. The
     axis's sign, from two cues of a vessel seen from one side:
 
     * the far side: the wall behind the axis (as seen from the wall's mean direction around it) is in view
@@ -195,9 +194,8 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
 
     The far side decides where it is in view, else the bottom. Either cue may be out of view (a view from the
     side); ``info`` says which were found (``handle``, ``far_side``, ``bottom``, ``signed``: (B,) bool), with
-    ``radius`` (B,) and ``fit``. Without a handle in view ``x`` points away from the outer wall that is in view
-    (a handle hides only behind the body): the mean direction of the wall's points on the camera's side of the
-    axis, the inside seen through the opening left out; without a sign cue ``z`` is kept as the fit gave it. Rotation- and
+    ``radius`` (B,) and ``fit``. Without a handle in view ``x`` points away from the wall that is in view (a
+    handle hides only behind the body); without a sign cue ``z`` is kept as the fit gave it. Rotation- and
     translation-equivariant where the sign's cues are found (to :func:`axis_of_revolution`'s precision)."""
     if not 0.0 <= extent_quantile < 0.5:
         raise ValueError(f"revolution_frame: extent_quantile must be in [0, 0.5), got {extent_quantile}")
@@ -223,13 +221,8 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     near = r < near_axis * body_r[:, None]
     body_wall = wall & ~handle & ~near
     facing = torch.nn.functional.normalize((u * body_wall[..., None]).sum(1), dim=-1, eps=eps)
-    # no handle in view: it is behind the body, opposite the side of the wall that is in view. The outer wall
-    # towards the camera alone says where that is: the inside seen through the opening (the far side, whose
-    # extent depends on how the rim hides it) would pull the direction towards wherever more of it is in view
-    near_wall = body_wall & ((u * facing[:, None]).sum(-1) > 0)
-    towards = torch.nn.functional.normalize((u * near_wall[..., None]).sum(1), dim=-1, eps=eps)
-    towards = torch.where((near_wall.sum(1) >= min_points)[:, None], towards, facing)
-    x = torch.where(has_handle[:, None], x_handle, -towards)
+    # no handle in view: it is behind the body, opposite the side of the wall that is in view
+    x = torch.where(has_handle[:, None], x_handle, -facing)
     far = body_wall & ((u * facing[:, None]).sum(-1) < -far_side)
     has_far, has_bottom = far.sum(1) >= min_points, near.sum(1) >= min_points
     h_far = (h * far).sum(1) / far.sum(1).clamp_min(1)
