@@ -21,9 +21,9 @@ def test_only_declared_prediction_arguments_are_taken_and_values_are_yaml():
         script.parse_settings("semcorr_rev", ["levels=3"])
     with pytest.raises(ValueError, match="give KEY=VALUE"):
         script.parse_settings("semcorr_rev", ["anchor"])
-    for argv, message in ((["semcorr_rev", "levels=3", "--", "mug-rack"], "'levels' is not a prediction-only"),
-                          (["semcorr_rev", "anchor=contact"], "after --"),  # no bench arguments
-                          (["semcorr_rev", "--", "mug-rack"], "KEY=VALUE")):
+    for argv in (["semcorr_rev", "levels=3", "--", "mug-rack"],  # not a prediction-only argument
+                 ["semcorr_rev", "anchor=contact"],  # no bench arguments
+                 ["semcorr_rev", "--", "mug-rack"]):  # no KEY=VALUE
         with pytest.raises(SystemExit) as exit_:
             script.main(argv)
         assert exit_.value.code == 2
@@ -54,7 +54,7 @@ def test_the_setting_reaches_methods_that_set_the_argument_themselves_and_is_und
 
 
 @pytest.mark.slow
-def test_the_run_is_evaluated_again_with_the_setting(tmp_path, monkeypatch):
+def test_the_run_is_evaluated_again_with_the_setting(tmp_path):
     """A smoke run, then the script on it: the checkpoint is reused and the record names the new value."""
     from semcorr.bench.methods import PROFILES
     from semcorr.cli import main
