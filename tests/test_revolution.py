@@ -9,11 +9,13 @@ from scipy.spatial.transform import Rotation
 
 from semcorr.geometry import local_normals
 from semcorr.perception.revolution import axis_of_revolution, revolution_frame
-from vessels import HEIGHT, R_OUT, in_camera, vessel_view
+from vessels import (HEIGHT, R_OUT, hidden_handle_view_with_part_of_the_inside_lost, in_camera,
+                     peeking_handle_view, vessel_view)
 
-def _fit_frame(points: np.ndarray):
+
+def _fit_frame(points: np.ndarray, **kw):
     p = torch.as_tensor(points, dtype=torch.float64)[None]
-    return revolution_frame(p, local_normals(p, 16, len(points)))
+    return revolution_frame(p, local_normals(p, 16, len(points)), **kw)
 
 
 def _line_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -87,6 +89,29 @@ def test_missing_cues_are_reported_and_a_hidden_handle_is_behind_the_body():
     assert not bool(info["far_side"][0]) and not bool(info["bottom"][0])
     in_body = frame[0].numpy() @ R
     assert in_body[0, 0] > np.cos(np.radians(10.0))
+
+
+def test_a_handle_that_only_peeks_out_beside_the_body_counts_at_one_percent():
+    """``handle_fraction=0.01``: the five points of a handle nearly behind the body are a handle, and x points to
+    it; at the default two percent they are not, nor two of them at one percent (stray points)."""
+    pts, R = peeking_handle_view()
+    frame, _, info = _fit_frame(pts, handle_fraction=0.01)
+    assert bool(info["handle"][0])
+    assert (frame[0].numpy() @ R)[0, 0] > np.cos(np.radians(15.0))
+    assert not bool(_fit_frame(pts)[2]["handle"][0])
+    assert not bool(_fit_frame(pts[:-3], handle_fraction=0.01)[2]["handle"][0])
+
+
+def test_the_near_wall_guess_of_a_hidden_handle_stays_behind_the_outer_wall_whatever_of_the_inside_shows():
+    """``hidden_guess="near_wall"``: the guess is the opposite of the outer wall on the camera's side, within 5 deg
+    of the hidden handle; the whole wall's (the default) is pulled by the part of the inside in view."""
+    pts, R = hidden_handle_view_with_part_of_the_inside_lost()
+    frame, _, info = _fit_frame(pts, hidden_guess="near_wall")
+    assert not bool(info["handle"][0]) and bool(info["far_side"][0])
+    assert (frame[0].numpy() @ R)[0, 0] > np.cos(np.radians(5.0))
+    assert (_fit_frame(pts)[0][0].numpy() @ R)[0, 0] < np.cos(np.radians(5.0))
+    with pytest.raises(ValueError, match="hidden_guess must be"):
+        _fit_frame(pts, hidden_guess="behind")
 
 
 def test_degenerate_and_bad_input():

@@ -15,7 +15,7 @@ from semcorr.contracts.model import CrossPoseOutput
 from semcorr.geometry import geodesic_distance
 from semcorr.registry import create_model, list_models
 from semcorr_plugins.models.revolution import RevolutionFrameModel
-from vessels import vessel_view
+from vessels import peeking_handle_view, vessel_view
 
 SMALL = {"emb_dim": 32, "heads": 2, "ff_dim": 64}
 
@@ -226,6 +226,37 @@ def test_the_template_stands_for_a_at_prediction_and_follows_its_frame():
     model.train()
     with torch.no_grad():
         torch.testing.assert_close(model(pa, f0, pb, fb).T_pred, by_view, atol=1e-3, rtol=0)  # the fast search's view
+
+
+def test_the_view_rules_frame_a_view_at_prediction_but_neither_the_templates_nor_training():
+    """``view_handle_fraction`` / ``view_hidden_guess``: the frame of A's view at prediction follows them (a handle
+    of five points, under two percent of the view, is found at one percent); the templates' frames and training's
+    keep the frame's defaults, the frames the inner model is trained on; settable on a trained model, in its
+    config, and checked."""
+    pts, R = peeking_handle_view()
+    pa = torch.as_tensor(pts)[None]
+    default = _model(**TEMPLATE)
+    ruled = _model(**TEMPLATE, view_handle_fraction=0.01, view_hidden_guess="near_wall")
+    cos15 = np.cos(np.radians(15.0))
+    assert (ruled.turn_of_a(pa)[0, 0, :3].numpy() @ R)[0] > cos15  # x towards the handle
+    assert (default.turn_of_a(pa)[0, 0, :3].numpy() @ R)[0] < cos15
+    torch.testing.assert_close(ruled.train().turn_of_a(pa), default.train().turn_of_a(pa))
+    ruled.eval(), default.eval()
+    for model in (ruled, default):
+        model.observe_training_pairs([pa[0]], [torch.zeros(pa.shape[1], 0)])
+    torch.testing.assert_close(ruled.template_points_a, default.template_points_a)
+    assert not bool(ruled.template_handle[0])
+    default.set_prediction_kwargs(view_handle_fraction=0.01, view_hidden_guess="near_wall")
+    torch.testing.assert_close(default.turn_of_a(pa), ruled.turn_of_a(pa))
+    assert default.config() == ruled.config()
+    assert ruled.config()["view_handle_fraction"] == 0.01 and ruled.config()["view_hidden_guess"] == "near_wall"
+    assert "view_handle_fraction" not in _model().config() and "view_hidden_guess" not in _model().config()
+    assert create_model("semcorr_rev", **ruled.config()).config() == ruled.config()
+    for bad in ({"view_handle_fraction": 1.0}, {"view_handle_fraction": -0.01}, {"view_handle_fraction": True}):
+        with pytest.raises(ValueError, match="view_handle_fraction must be"):
+            create_model("semcorr_rev", feature_dim=0, **bad)
+    with pytest.raises(ValueError, match="view_hidden_guess must be"):
+        ruled.set_prediction_kwargs(view_hidden_guess="behind")
 
 
 def test_the_templates_travel_in_the_checkpoint_and_view_models_keep_none():

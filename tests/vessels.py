@@ -56,3 +56,25 @@ def in_camera(points_body: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarra
     R = Rotation.random(random_state=seed).as_matrix()
     t = np.array([0.1, -0.05, 0.6])
     return points_body @ R.T + t, R, t
+
+
+def peeking_handle_view() -> tuple[np.ndarray, np.ndarray]:
+    """A view (in the camera, and its rotation R from the body) whose handle only peeks out beside the body: five
+    of its points, between one and two percent of the view."""
+    pts, R, _ = in_camera(vessel_view(np.array([0.3, 0.9, 0.3])), 4)
+    body = (pts - np.array([0.1, -0.05, 0.6])) @ R
+    on_handle = body[:, 0] > R_OUT + 0.012
+    keep, few = np.flatnonzero(~on_handle), np.flatnonzero(on_handle)[:5]
+    n = len(keep) + 5
+    assert len(few) == 5 and int(0.01 * n) <= 5 < int(0.02 * n)
+    return pts[np.concatenate([keep, few])], R
+
+
+def hidden_handle_view_with_part_of_the_inside_lost() -> tuple[np.ndarray, np.ndarray]:
+    """Seen from above with the handle behind the body: the inside shows through the opening, one side of it
+    lost (in the camera, and R from the body)."""
+    body = vessel_view(np.array([-0.8, 0.0, 0.6]), handle=False, seed=5)
+    inside = (np.linalg.norm(body[:, :2], axis=1) < R_OUT - 0.5 * WALL) & (body[:, 2] > FLOOR + 0.002)
+    pts, R, _ = in_camera(body[~(inside & (body[:, 1] > 0.0))], 6)
+    return pts, R
+

@@ -110,9 +110,12 @@ class Profile:
         #: from its view and its demonstration's interaction frame together (a prediction-only argument: the
         #: checkpoints trained without it are reused); the pose carried over where the template meets B, or at the
         #: frame's origin where its view shows no contact; of several templates the one whose pose the others' lie
-        #: nearest (both prediction-only too: docs/equivariant-model.md)
+        #: nearest (both prediction-only too: docs/equivariant-model.md); a new view's handle found from one
+        #: percent of its points, a hidden one guessed behind the outer wall in view (prediction-only, the view's
+        #: frame alone: the templates keep the frames their training saw)
         "semcorr_rev": {"inner": "semcorr", "position": "frame", "train_search": "fast", "a_input": "template",
                         "template_frame": "views", "anchor": "contact", "template_choice": "consensus",
+                        "view_handle_fraction": 0.01, "view_hidden_guess": "near_wall",
                         "inner_kwargs": {"emb_dim": 128, "ff_dim": 256, "centre_a": False}},
     })
 

@@ -17,6 +17,7 @@ search's finest step; the axis's sign is not fixed by it (see :func:`revolution_
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 
@@ -170,7 +171,8 @@ def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: float = 1.3, near_axis: float = 0.5,
                      far_side: float = 0.3, min_points: int = 3, handle_fraction: float = 0.02, levels: int = 10,
-                     grid: int = 1024, grid_points: int = 128, extent_quantile: float = 0.02, eps: float = 1e-9
+                     grid: int = 1024, grid_points: int = 128, extent_quantile: float = 0.02,
+                     hidden_guess: Literal["wall", "near_wall"] = "wall", eps: float = 1e-9
                      ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """A frame on a vessel with a handle from one view: rows (B, 3, 3) ``x`` (towards the handle), ``y``,
     ``z`` (the axis, from the bottom towards the opening), and its origin (B, 3): the axis's point halfway
@@ -195,10 +197,15 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     The far side decides where it is in view, else the bottom. Either cue may be out of view (a view from the
     side); ``info`` says which were found (``handle``, ``far_side``, ``bottom``, ``signed``: (B,) bool), with
     ``radius`` (B,) and ``fit``. Without a handle in view ``x`` points away from the wall that is in view (a
-    handle hides only behind the body); without a sign cue ``z`` is kept as the fit gave it. Rotation- and
+    handle hides only behind the body): ``hidden_guess="wall"``, the mean direction of all the body's wall in
+    view; ``"near_wall"``, of the outer wall on the camera's side of the axis alone (the inside seen through the
+    opening, whose extent depends on how the rim hides it, left out; the whole wall where fewer than
+    ``min_points`` lie there). Without a sign cue ``z`` is kept as the fit gave it. Rotation- and
     translation-equivariant where the sign's cues are found (to :func:`axis_of_revolution`'s precision)."""
     if not 0.0 <= extent_quantile < 0.5:
         raise ValueError(f"revolution_frame: extent_quantile must be in [0, 0.5), got {extent_quantile}")
+    if hidden_guess not in ("wall", "near_wall"):
+        raise ValueError(f"revolution_frame: hidden_guess must be 'wall' or 'near_wall', got {hidden_guess!r}")
     fit = axis_of_revolution(points, normals, levels=levels, grid=grid, grid_points=grid_points, eps=eps)
     d = fit.direction.double()
     p = points.detach().double()
@@ -221,8 +228,14 @@ def revolution_frame(points: torch.Tensor, normals: torch.Tensor, *, outside: fl
     near = r < near_axis * body_r[:, None]
     body_wall = wall & ~handle & ~near
     facing = torch.nn.functional.normalize((u * body_wall[..., None]).sum(1), dim=-1, eps=eps)
-    # no handle in view: it is behind the body, opposite the side of the wall that is in view
-    x = torch.where(has_handle[:, None], x_handle, -facing)
+    # no handle in view: it is behind the body, opposite the side of the wall that is in view ("near_wall": the
+    # outer wall towards the camera alone, the inside seen through the opening left out)
+    towards = facing
+    if hidden_guess == "near_wall":
+        near_wall = body_wall & ((u * facing[:, None]).sum(-1) > 0)
+        outer = torch.nn.functional.normalize((u * near_wall[..., None]).sum(1), dim=-1, eps=eps)
+        towards = torch.where((near_wall.sum(1) >= min_points)[:, None], outer, facing)
+    x = torch.where(has_handle[:, None], x_handle, -towards)
     far = body_wall & ((u * facing[:, None]).sum(-1) < -far_side)
     has_far, has_bottom = far.sum(1) >= min_points, near.sum(1) >= min_points
     h_far = (h * far).sum(1) / far.sum(1).clamp_min(1)

@@ -54,6 +54,15 @@ view's side. The inner model still gets the template as its view's frame put it 
 correction ``C = G_view · G_views⁻¹`` between the two frames goes between the inner model's transform and the new
 view's frame, ``T = T' C G``, so a new view whose frame is right is carried over as the mug the template really is.
 
+**How a new view's handle is found.** ``view_handle_fraction`` and ``view_hidden_guess`` set the frame's handle
+rules for A's view at prediction alone: a handle that peeks out beside the body with fewer points than the
+default two percent (``0.01``: three of a 256-point view), and a hidden handle guessed behind the outer wall on
+the camera's side (``"near_wall"``), not behind all the wall in view (the inside seen through the opening pulls
+that guess). Training and the templates keep the default rules: the inner model was trained on the frames they
+give, and a template framed by other rules than its training views' would sit turned from them (a template
+whose view hides its handle can then be off by tens of degrees, and every prediction with it). A new view's
+better frame only carries the same template pose over more accurately.
+
 **Which point of A the pose carries over.** ``anchor="origin"``: the frame's origin (the axis's point halfway up
 the view): the new mug's middle goes where the template's middle went. A new mug of another height or width then
 has its rim, or its handle, elsewhere: tilted to pour, a mug 2 cm taller puts its mouth about 1 cm off.
@@ -118,7 +127,10 @@ class RevolutionFrameModel(CrossPoseModel):
     several, ``"nearest"`` (the one nearest it in shape, :meth:`nearest_template`) or ``"consensus"`` (every
     template's pose carried over, then the one nearest the others', :meth:`consensus_template`: K inner passes
     instead of one). ``b_frame``: B as given (``"world"``) or turned into its own revolution frame
-    (``"revolution"``, :meth:`turn_of_b`; for a manipulandum that is a vessel; see the module's docstring)."""
+    (``"revolution"``, :meth:`turn_of_b`; for a manipulandum that is a vessel; see the module's docstring).
+    ``view_handle_fraction`` / ``view_hidden_guess``: the handle rules of the frame of A's view at prediction
+    (:func:`~semcorr.perception.revolution.revolution_frame`'s ``handle_fraction`` and ``hidden_guess``); training
+    and the templates keep that function's defaults (see the module's docstring)."""
 
     def __init__(self, feature_dim: int, inner: str = "semcorr", inner_kwargs: dict[str, Any] | None = None,
                  normals_k: int = 16, normals_pool: int = 256, levels: int = 10,
@@ -127,7 +139,8 @@ class RevolutionFrameModel(CrossPoseModel):
                  template_frame: Literal["view", "views"] = "view", anchor: Literal["origin", "contact"] = "origin",
                  anchor_points: int = 16, contact_within: float = 0.5,
                  template_choice: Literal["nearest", "consensus"] = "nearest",
-                 b_frame: Literal["world", "revolution"] = "world") -> None:
+                 b_frame: Literal["world", "revolution"] = "world", view_handle_fraction: float = 0.02,
+                 view_hidden_guess: Literal["wall", "near_wall"] = "wall") -> None:
         super().__init__()
         if normals_k < 3 or normals_pool < normals_k:
             raise ValueError(f"RevolutionFrameModel: normals_k must be >= 3 and normals_pool >= normals_k, got "
@@ -145,6 +158,7 @@ class RevolutionFrameModel(CrossPoseModel):
         self._check_template_frame(template_frame, a_input)
         self._check_anchor(anchor, anchor_points, a_input, position, contact_within)
         self._check_template_choice(template_choice, a_input)
+        self._check_view_rules(view_handle_fraction, view_hidden_guess)
         if template_points < 6:
             raise ValueError(f"RevolutionFrameModel: template_points must be >= 6, got {template_points}")
         self.feature_dim = int(feature_dim)
@@ -156,7 +170,9 @@ class RevolutionFrameModel(CrossPoseModel):
         self.template_frame, self.anchor, self.anchor_points = template_frame, anchor, int(anchor_points)
         self.contact_within, self.template_choice = float(contact_within), template_choice
         self.b_frame = b_frame
-        self._set_options(position=position, train_search=train_search, a_input=a_input,
+        self.view_handle_fraction, self.view_hidden_guess = float(view_handle_fraction), view_hidden_guess
+        self._set_options(view_handle_fraction=self.view_handle_fraction, view_hidden_guess=view_hidden_guess,
+                          position=position, train_search=train_search, a_input=a_input,
                           template_points=int(template_points), template_frame=template_frame, anchor=anchor,
                           anchor_points=int(anchor_points), contact_within=self.contact_within,
                           template_choice=template_choice, b_frame=b_frame)
@@ -175,13 +191,15 @@ class RevolutionFrameModel(CrossPoseModel):
 
     #: only the templates kept for prediction and how they are carried over depend on them
     #: (:meth:`set_prediction_kwargs`)
-    prediction_kwargs = ("template_frame", "anchor", "anchor_points", "contact_within", "template_choice")
+    prediction_kwargs = ("template_frame", "anchor", "anchor_points", "contact_within", "template_choice",
+                         "view_handle_fraction", "view_hidden_guess")
 
     #: the options' values of the first version, whose checkpoints name none of them: :meth:`config` names an
     #: option only where it differs
     _FIRST = {"position": "keep", "train_search": "exact", "a_input": "view", "template_points": 256,
               "template_frame": "view", "anchor": "origin", "anchor_points": 16, "contact_within": 0.5,
-              "template_choice": "nearest", "b_frame": "world"}
+              "template_choice": "nearest", "b_frame": "world", "view_handle_fraction": 0.02,
+              "view_hidden_guess": "wall"}
 
     def _set_options(self, **options: Any) -> None:
         for key, value in options.items():
@@ -221,9 +239,20 @@ class RevolutionFrameModel(CrossPoseModel):
             raise ValueError("RevolutionFrameModel: anchor='contact' needs a_input='template' and position='frame' "
                              f"(got {a_input!r} and {position!r}): the contact is the template's, measured on the axis")
 
+    @staticmethod
+    def _check_view_rules(view_handle_fraction: float, view_hidden_guess: str) -> None:
+        if isinstance(view_handle_fraction, bool) or not isinstance(view_handle_fraction, (int, float)) or not (
+                0.0 <= float(view_handle_fraction) < 1.0):
+            raise ValueError("RevolutionFrameModel: view_handle_fraction must be a number in [0, 1) (the share of a "
+                             f"view's points a handle needs), got {view_handle_fraction!r}")
+        if view_hidden_guess not in ("wall", "near_wall"):
+            raise ValueError("RevolutionFrameModel: view_hidden_guess must be 'wall' or 'near_wall', got "
+                             f"{view_hidden_guess!r}")
+
     def set_prediction_kwargs(self, **kwargs: Any) -> None:
-        """Sets ``template_frame``, ``anchor``, ``anchor_points``, ``contact_within`` or ``template_choice`` on a
-        trained model (observe its training pairs again afterwards)."""
+        """Sets ``template_frame``, ``anchor``, ``anchor_points``, ``contact_within``, ``template_choice``,
+        ``view_handle_fraction`` or ``view_hidden_guess`` on a trained model (observe its training pairs again
+        afterwards)."""
         super().set_prediction_kwargs(**{k: v for k, v in kwargs.items() if k not in self.prediction_kwargs})
         if "template_frame" in kwargs:
             self._check_template_frame(kwargs["template_frame"], self.a_input)
@@ -235,8 +264,13 @@ class RevolutionFrameModel(CrossPoseModel):
         if "template_choice" in kwargs:
             self._check_template_choice(kwargs["template_choice"], self.a_input)
             self.template_choice = kwargs["template_choice"]
+        fraction = kwargs.get("view_handle_fraction", self.view_handle_fraction)
+        guess = kwargs.get("view_hidden_guess", self.view_hidden_guess)
+        self._check_view_rules(fraction, guess)
+        self.view_handle_fraction, self.view_hidden_guess = float(fraction), guess
         self._set_options(template_frame=self.template_frame, anchor=self.anchor, anchor_points=self.anchor_points,
-                          contact_within=self.contact_within, template_choice=self.template_choice)
+                          contact_within=self.contact_within, template_choice=self.template_choice,
+                          view_handle_fraction=self.view_handle_fraction, view_hidden_guess=guess)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -312,12 +346,18 @@ class RevolutionFrameModel(CrossPoseModel):
         C = G_view @ torch.linalg.inv(G_views)
         return C, True
 
-    def _frame_turn(self, points_a: torch.Tensor, fast: bool) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _frame_turn(self, points_a: torch.Tensor, fast: bool,
+                    view_rules: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``view_rules``: the frame's handle rules of a view at prediction (``view_handle_fraction``,
+        ``view_hidden_guess``), else :func:`~semcorr.perception.revolution.revolution_frame`'s defaults (training,
+        and the templates: the frames their inner model was trained on)."""
+        search = dict(FAST_SEARCH) if fast else {"levels": self._config["levels"]}
+        if view_rules:
+            search.update(handle_fraction=self.view_handle_fraction, hidden_guess=self.view_hidden_guess)
         with torch.no_grad():
             p = points_a.detach()
             normals = local_normals(p, self._config["normals_k"], self._config["normals_pool"])
-            F, origin, info = revolution_frame(p, normals,
-                                               **(FAST_SEARCH if fast else {"levels": self._config["levels"]}))
+            F, origin, info = revolution_frame(p, normals, **search)
             G = torch.eye(4, dtype=p.dtype, device=p.device).repeat(p.shape[0], 1, 1)
             G[:, :3, :3] = F
             if self.position == "frame":
@@ -330,7 +370,8 @@ class RevolutionFrameModel(CrossPoseModel):
     def turn_of_a(self, points_a: torch.Tensor) -> torch.Tensor:
         """(B, 4, 4) ``G``: A's points (B, N, 3) turned about their centroid into A's revolution frame
         (``position="frame"``: moved into it, its origin onto the origin)."""
-        return self._frame_turn(points_a, fast=self.training and self.train_search == "fast")[0]
+        return self._frame_turn(points_a, fast=self.training and self.train_search == "fast",
+                                view_rules=not self.training)[0]
 
     def turn_of_b(self, points_b: torch.Tensor) -> torch.Tensor:
         """(B, 4, 4) ``H``: B's points (B, M, 3) into B's own revolution frame, as :meth:`turn_of_a` turns A's
