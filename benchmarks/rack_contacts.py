@@ -94,10 +94,10 @@ def main(argv: list[str] | None = None) -> int:
     from semcorr.bench.command import parse
     from semcorr.bench.config import train_indices
     from semcorr.bench.methods import METHODS
-    from semcorr.bench.oneshot import model_prediction_defaults, scene_goal_world
-    from semcorr.bench.run import load_checkpoint
+    from semcorr.bench.oneshot import scene_goal_world
+    from semcorr.bench.run import load_checkpoint, predict_scene, set_for_prediction
     from semcorr.bench.workspace import Workspace
-    from semcorr.inference import reestimate_regions, refine_prediction
+    from semcorr.inference import refine_prediction
     from semcorr.sim import asset_from_meta
 
     cfg, _ = parse(bench[0], [*bench[1:], "--out", os.devnull])
@@ -112,20 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     m = METHODS[ns.method]
     chosen = train_indices(len(ws.train_pool), ns.shots, ns.seed)
     module = load_checkpoint(ckpt)
-    _, run_kwargs = cfg.model_kwargs(ns.method)
-    kwargs = {**model_prediction_defaults(m.model), **run_kwargs}
-    if kwargs:
-        module.model.set_prediction_kwargs(**kwargs)
-        module.observe_pairs([ws.pair(i, m.features, m.objects) for i in chosen])
+    kwargs = set_for_prediction(ws, ns.method, module, lambda: [ws.pair(i, m.features, m.objects) for i in chosen])
     backbone = ws.backbone() if m.features else None
     rows = []
     for j in scenes:
         scene = ws.scene(j)
-        full_a, full_b = ws.full_clouds(j)
-        pred, _ = reestimate_regions(module, scene, ws.regions(chosen[0], j, cfg.region_source(ns.method)),
-                                     ws.roi_estimator, backbone, cfg.rounds(ns.method),
-                                     feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b), up=ws.up(j),
-                                     yaws=cfg.yaws_for(ns.method), max_points=cfg.max_points)
+        pred, _, (full_a, full_b) = predict_scene(ws, ns.method, module, chosen[0], j, backbone)
         refined = refine_prediction(pred, full_a.points, full_b.points, settings=cfg.refine_settings()) \
             if cfg.refine else None
         contacts = rack_contacts(asset_from_meta(scene.meta["asset_a"]), asset_from_meta(scene.meta["asset_b"]),

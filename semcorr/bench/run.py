@@ -36,7 +36,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     offline run of its own in ``run_dir``, finished after the fit)."""
     import cv2
 
-    from semcorr.inference import draw_prediction, reestimate_regions, refine_prediction
+    from semcorr.inference import draw_prediction, refine_prediction
 
     cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
     t0 = time.perf_counter()
@@ -45,15 +45,12 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     def own_pairs():  # the training pairs (memoised by the Workspace; built only when needed)
         return [ws.pair(i, m.features, m.objects) for i in chosen]
 
-    # how the model predicts, as this run's arguments say; those it does not name at the model's defaults
     train_kwargs, run_prediction_kwargs = cfg.model_kwargs(method)
-    prediction_kwargs = {**model_prediction_defaults(m.model), **run_prediction_kwargs}
     if trained is not None:  # the training pairs are not built again: only their names are recorded
         module = module if module is not None else load_checkpoint(run_dir / "model.ckpt")
         t_train, pair_names = float(trained["train_seconds"]), trained["train_pair_names"]
-        if prediction_kwargs:  # whatever the checkpoint was trained with
-            module.model.set_prediction_kwargs(**prediction_kwargs)
-            module.observe_pairs(own_pairs())
+        # a record's fit holds only where the checkpoint predicts as it did then
+        train_fit = None if set_for_prediction(ws, method, module, own_pairs) else trained.get("train_fit")
     else:
         pairs = own_pairs()
         pair_names = [pair.meta["source"] for pair in pairs]
@@ -73,7 +70,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
             import wandb
 
             wandb.finish()  # the next fit gets its own offline run in its own folder
-    train_fit = trained.get("train_fit") if trained is not None and not prediction_kwargs else None
+        train_fit = None
     if train_fit is None:  # a fresh fit, or a record written before the fit was measured
         train_fit = training_fit(module, own_pairs())
     yaws = cfg.yaws_for(method)
@@ -86,11 +83,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     for n, j in enumerate(test):
         scene = ws.scene(j)
         try:
-            regions = ws.regions(chosen[0], j, cfg.region_source(method))
-            full_a, full_b = ws.full_clouds(j)
-            pred, rounds = reestimate_regions(module, scene, regions, ws.roi_estimator, backbone, cfg.rounds(method),
-                                              feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b),
-                                              up=ws.up(j), yaws=yaws, max_points=cfg.max_points)
+            pred, rounds, (full_a, full_b) = predict_scene(ws, method, module, chosen[0], j, backbone)
         except ValueError as exc:  # e.g. the matcher found no region: counts as a failure
             per_pair.append(0.0)
             errors[scene.name] = str(exc)
@@ -120,6 +113,33 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
         "details": details, "train_fit": train_fit, **task_fields,
         "train_seconds": round(t_train, 2), "seconds": round(time.perf_counter() - t0, 2),
     }
+
+
+def set_for_prediction(ws: Workspace, method: str, module, pairs) -> dict[str, Any]:
+    """A reused checkpoint's ``module`` set to predict as this run's arguments say (its model's prediction-only
+    arguments, those the run does not name at the model's defaults, whatever the checkpoint was trained with), its
+    training pairs observed again (``pairs()``: built only when there are any); returns those arguments."""
+    kwargs = {**model_prediction_defaults(METHODS[method].model), **ws.cfg.model_kwargs(method)[1]}
+    if kwargs:
+        module.model.set_prediction_kwargs(**kwargs)
+        module.observe_pairs(pairs())
+    return kwargs
+
+
+def predict_scene(ws: Workspace, method: str, module, demo_index: int, j: int, backbone=None):
+    """``method``'s prediction of test scene ``j`` as the bench makes it, before refinement: its regions (from
+    demonstration ``demo_index`` where they are transferred), the run's test-time yaws, re-estimation rounds and
+    ``--max-points``; returns (the ``Prediction``, the re-estimation rounds, the scene's full clouds (A, B)).
+    ``backbone``: the feature backbone of a method that uses features."""
+    from semcorr.inference import reestimate_regions
+
+    cfg = ws.cfg
+    full_a, full_b = ws.full_clouds(j)
+    pred, rounds = reestimate_regions(module, ws.scene(j), ws.regions(demo_index, j, cfg.region_source(method)),
+                                      ws.roi_estimator, backbone, cfg.rounds(method),
+                                      feature_cache_dir=ws.feature_cache, clouds=(full_a, full_b), up=ws.up(j),
+                                      yaws=cfg.yaws_for(method), max_points=cfg.max_points)
+    return pred, rounds, (full_a, full_b)
 
 
 def training_fit(module, pairs) -> list[dict[str, float]]:
