@@ -67,9 +67,11 @@ def rack_contacts(mug, rack, T_world_from_mug: np.ndarray, T_world_from_rack: np
                                  np.array([-pt[8] for pt in pts]), T_world_from_mug, g.outer_radius_top)
 
 
-def collided_scenes(record: dict[str, Any], test: list[int]) -> list[int]:
-    """The test-scene indices (``test``: the bench's, in its order) whose detail in ``record`` collided."""
-    return [j for j, d in zip(test, record.get("details", [])) if d.get("collision")]
+def collided_scenes(record: dict[str, Any], index_of: dict[str, int]) -> list[int]:
+    """The test-scene indices (``index_of``: scene name → the bench's index) of the details in ``record`` that
+    collided, matched by name (a scene whose prediction failed has no detail, so the details' order is not the
+    test scenes')."""
+    return [index_of[d["scene"]] for d in record.get("details", []) if d.get("collision") and d["scene"] in index_of]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg, _ = parse(bench[0], [*bench[1:], "--out", os.devnull])
     ws = Workspace(cfg, ns.run)
     test = cfg.test_indices()
-    scenes = ns.scenes if ns.scenes is not None else collided_scenes(record, test)
+    scenes = ns.scenes if ns.scenes is not None else collided_scenes(record, {ws.scene(j).name: j for j in test})
     bad = [j for j in scenes if j not in test]
     if bad:
         print(f"rack_contacts.py: --scenes {bad} are not test scenes of this bench (its test scenes: "

@@ -58,8 +58,9 @@ def test_a_mug_hung_by_the_oracle_does_not_penetrate_and_one_lowered_onto_the_pe
 
 def test_the_collided_scenes_are_read_from_the_record_and_a_missing_run_is_refused(tmp_path, capsys):
     script = _script()
-    record = {"details": [{"collision": False}, {"collision": True}, {"collision": True}]}
-    assert script.collided_scenes(record, [4, 7, 9]) == [7, 9]
+    record = {"details": [{"scene": "a", "collision": False}, {"scene": "c", "collision": True},
+                          {"scene": "d", "collision": True}]}  # "b" failed to predict: no detail
+    assert script.collided_scenes(record, {"a": 4, "b": 7, "c": 9, "d": 12}) == [9, 12]
     out = tmp_path / "o.json"
     assert script.main(["--run", str(tmp_path), "--seed", "2", "--out", str(out), "--", "mug-rack"]) == 2
     err = capsys.readouterr().err
