@@ -176,3 +176,35 @@ def test_semcorr_local_normals_option():
     assert (off(pa, fa, pb, fb).T_pred - T).abs().max() > 1e-4
     with pytest.raises(ValueError, match="normals_k"):
         create_model("semcorr", feature_dim=0, emb_dim=32, ff_dim=64, normals_k=2)
+
+
+@pytest.mark.parametrize("heads,n", [(1, 7), (4, 33)])
+def test_fused_self_attention_equals_the_module(heads, n):
+    from semcorr_plugins.models.semcorr import fused_self_attention
+
+    torch.manual_seed(0)
+    mha = torch.nn.MultiheadAttention(16, heads, batch_first=True).eval()
+    x = torch.randn(3, n, 16)
+    with torch.no_grad():
+        expected = mha(x, x, x, need_weights=False)[0]
+        got = fused_self_attention(mha, x)
+    assert got.shape == (3, n, 16)
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind,name", plugin_params("models"))
+def test_prediction_without_gradients_equals_the_training_path(kind, name):
+    """Out of training and without gradients the models' attention runs fused: the same transform and virtual
+    points as with gradients (the modules' own path), to float rounding."""
+    torch.manual_seed(0)
+    small = create_model(name, feature_dim=8).contract_test_kwargs()
+    model = create_model(name, **small).eval()
+    c = model.feature_dim
+    pa, pb = torch.randn(2, 40, 3) * 0.05, torch.randn(2, 50, 3) * 0.05 + 0.1
+    fa, fb = torch.randn(2, 40, c), torch.randn(2, 50, c)
+    with torch.enable_grad():
+        slow = model(pa, fa, pb, fb)
+    with torch.no_grad():
+        fast = model(pa, fa, pb, fb)
+    torch.testing.assert_close(fast.T_pred, slow.T_pred.detach(), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(fast.virtual_a, slow.virtual_a.detach(), rtol=1e-4, atol=1e-5)

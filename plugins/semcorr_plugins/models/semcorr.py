@@ -38,6 +38,24 @@ class _FeedForward(nn.Module):
         return self.net(x)
 
 
+def _module_self_attention(mha: nn.MultiheadAttention, x: torch.Tensor) -> torch.Tensor:
+    """``mha(x, x, x)``'s output, (B, N, D) → (B, N, D), as the module computes it (what training uses)."""
+    return mha(x, x, x, need_weights=False)[0]
+
+
+def fused_self_attention(mha: nn.MultiheadAttention, x: torch.Tensor) -> torch.Tensor:
+    """``mha(x, x, x)``'s output without dropout, (B, N, D) → (B, N, D), from ``mha``'s own parameters through
+    :func:`torch.nn.functional.scaled_dot_product_attention`: a fused kernel that never holds the (B, heads,
+    N, N) weights, about twice as fast on a CPU as the module's own path for a few hundred points. Equal to
+    the module's output to float rounding (``mha`` must be ``batch_first`` with one input projection)."""
+    B, N, D = x.shape
+    h = mha.num_heads
+    q, k, v = nn.functional.linear(x, mha.in_proj_weight, mha.in_proj_bias).chunk(3, dim=-1)
+    q, k, v = (t.reshape(B, N, h, D // h).transpose(1, 2) for t in (q, k, v))  # (B, heads, N, D/heads)
+    out = nn.functional.scaled_dot_product_attention(q, k, v)
+    return mha.out_proj(out.transpose(1, 2).reshape(B, N, D))
+
+
 class PointerTransformer(nn.Module):
     """DCP/TAX-Pose style "pointer": one pre-norm encoder layer over the other object's embedding (the
     memory) and one decoder layer (self-attention, cross-attention to the memory, feed-forward) over this
@@ -45,7 +63,9 @@ class PointerTransformer(nn.Module):
 
     ``forward(query (B, N, D), memory (B, M, D))`` → ``(psi (B, N, D), attn (B, N, M))`` where ``psi`` is
     ``query`` plus the decoder output (residual, as in DCP) and ``attn`` is the head-averaged softmax of the
-    decoder's cross-attention: each row sums to 1 over the M memory points.
+    decoder's cross-attention: each row sums to 1 over the M memory points. Without gradients and out of
+    training (prediction) the two self-attentions run fused (:func:`fused_self_attention`): the same result to
+    float rounding in about half the time; training runs the modules as they are.
     """
 
     def __init__(self, dim: int, heads: int, ff_dim: int, dropout: float = 0.0) -> None:
@@ -64,12 +84,14 @@ class PointerTransformer(nn.Module):
         self.drop = nn.Dropout(dropout)
 
     def forward(self, query: torch.Tensor, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        fast = not (self.training or torch.is_grad_enabled())  # prediction: fused attention, same parameters
+        self_attention = fused_self_attention if fast else _module_self_attention
         m = self.enc_norm1(memory)
-        m = memory + self.drop(self.enc_attn(m, m, m, need_weights=False)[0])
+        m = memory + self.drop(self_attention(self.enc_attn, m))
         m = m + self.drop(self.enc_ff(self.enc_norm2(m)))
         m = self.enc_out(m)
         x = self.dec_norm1(query)
-        x = query + self.drop(self.dec_self(x, x, x, need_weights=False)[0])
+        x = query + self.drop(self_attention(self.dec_self, x))
         cross, attn = self.dec_cross(self.dec_norm2(x), m, m, need_weights=True, average_attn_weights=True)
         x = x + self.drop(cross)
         x = x + self.drop(self.dec_ff(self.dec_norm3(x)))
