@@ -286,6 +286,10 @@ def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any,
         if backbone is not None:
             backbone.to(device)
         matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
+        if hasattr(matcher, "use_descriptor_cache"):  # the demonstration's descriptors from the last process
+            from semcorr.perception.features import FeatureCache
+
+            matcher.use_descriptor_cache(FeatureCache())
     with stage("demo processing"):
         roi_estimator = create_roi_estimator(ns.roi_estimator, d_thres=ns.d_thres)
         try:

@@ -314,3 +314,62 @@ def test_registration_iou_on_a_simulated_novel_pair(tmp_path):
         assert 0.0 < row["score"] <= 1.0 and row["pred_pixels"] < 0.6 * int(novel.object_masks[role].sum()), row
     reference = bench.true_rotation_transfer(matcher, demo, novel, "manipulandum")
     assert reference["iou"] >= 0.4, reference
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_demonstration_descriptors_from_the_disk_cache(tmp_path, name):
+    """With a descriptor cache, a fresh matcher (a new process) takes the demonstration's crop descriptors from
+    disk instead of the backbone, and matches exactly as the matcher that computed them; a corrupt entry is
+    computed again and replaced."""
+    from semcorr.perception.features import FeatureCache
+
+    case = synthetic_pair()
+    args = (case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"],
+            case["novel_object_mask"])
+    plain = create_part_matcher(name, **TINY).match(*args)
+
+    def counted(matcher):
+        calls = []
+        forward = matcher.backbone.forward
+        matcher.backbone.forward = lambda x: calls.append(tuple(x.shape)) or forward(x)
+        return calls
+
+    first = create_part_matcher(name, **TINY)
+    first.use_descriptor_cache(FeatureCache(tmp_path))
+    first_calls = counted(first)
+    result = first.match(*args)
+    entries = sorted(tmp_path.glob("*.npy"))
+    assert len(first_calls) == 2 and len(entries) == 1  # demo and novel crops; the demo's is kept
+    np.testing.assert_array_equal(result.mask, plain.mask)
+
+    again = create_part_matcher(name, **TINY)
+    again.use_descriptor_cache(FeatureCache(tmp_path))
+    again_calls = counted(again)
+    repeat = again.match(*args)
+    assert len(again_calls) == 1 and again.descriptor_cache.hits == 1  # the novel crop only
+    np.testing.assert_array_equal(repeat.mask, plain.mask)
+    assert repeat.score == pytest.approx(plain.score, abs=0.0)
+
+    entries[0].write_bytes(b"not an array")
+    mended = create_part_matcher(name, **TINY)
+    mended.use_descriptor_cache(FeatureCache(tmp_path))
+    mended_calls = counted(mended)
+    np.testing.assert_array_equal(mended.match(*args).mask, plain.mask)
+    assert len(mended_calls) == 2
+    assert np.load(entries[0]).dtype == np.float32  # replaced by a readable entry
+
+
+def test_an_unwritable_descriptor_cache_is_a_warning(tmp_path, caplog):
+    from semcorr.perception.features import FeatureCache
+
+    case = synthetic_pair()
+    args = (case["demo_image"], case["demo_roi_mask"], case["novel_image"], case["demo_object_mask"],
+            case["novel_object_mask"])
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("a file where the cache folder would be")
+    matcher = create_part_matcher("affcorrs", **TINY)
+    matcher.use_descriptor_cache(FeatureCache(blocked))
+    with caplog.at_level("WARNING"):
+        result = matcher.match(*args)
+    np.testing.assert_array_equal(result.mask, create_part_matcher("affcorrs", **TINY).match(*args).mask)
+    assert "could not keep the demonstration's descriptors" in caplog.text and str(blocked) in caplog.text

@@ -526,3 +526,26 @@ def test_fit_and_predict_with_the_shaded_depth_backbone(trained, tmp_path):
         assert record["backbone"] == "shaded_depth"
         poses.append(np.array(record["T_goal_from_observed"]))
     np.testing.assert_allclose(poses[0], poses[1], atol=1e-6)
+
+
+def test_predict_keeps_the_demonstrations_descriptors_for_the_next_process(trained, tmp_path, monkeypatch):
+    """The part matcher's descriptors of the demonstration's crops land in the user's feature cache, and the
+    next prediction that finds them there gives the same pose."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    features = tmp_path / "cache" / "semcorr" / "features"
+    poses = []
+    for run in ("first", "second"):
+        out = tmp_path / run
+        rc = main(["predict", "--ckpt", str(trained / "model.ckpt"), "--demo", str(trained / "demo"), "--scene",
+                   str(trained / "scene"), "--out", str(out), "--part-matcher", "nearest_neighbor", "--reestimate", "0"])
+        assert rc == 0
+        poses.append(json.loads((out / "scene" / "prediction.json").read_text())["T_goal_from_observed"])
+        if run == "first":
+            kept = {p.name: p.stat().st_mtime_ns for p in features.glob("*.npy")}
+            from semcorr.registry import create_part_matcher
+
+            channels = create_part_matcher("nearest_neighbor").backbone.feature_dim  # its own backbone's
+            crops = [a.shape for a in map(np.load, features.glob("*.npy")) if a.shape[-1] == channels != a.shape[0]]
+            assert len(crops) == 2  # the two objects' demonstration crops, (h, w, C) (feature maps are (C, h, w))
+    assert {p.name: p.stat().st_mtime_ns for p in features.glob("*.npy")} == kept  # read, not written again
+    np.testing.assert_array_equal(np.asarray(poses[0]), np.asarray(poses[1]))

@@ -187,6 +187,16 @@ class FeatureCache:
         }
         return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
 
+    @staticmethod
+    def crop_key(image: np.ndarray, backbone: Backbone, crop: dict[str, Any]) -> str:
+        """Key of the descriptors a part matcher computes on one crop of ``image`` (what the backbone runs on,
+        (H, W, in_channels) uint8); ``crop`` says where and at what size (JSON-able)."""
+        image = np.ascontiguousarray(image)
+        digest = hashlib.sha256(image.tobytes() + repr((image.shape, str(image.dtype))).encode()).hexdigest()
+        spec = {"format": CACHE_FORMAT, "kind": "part matcher crop", "image": digest, "backbone": backbone_name(backbone),
+                "backbone_config": backbone.config(), "crop": crop}
+        return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+
     def path(self, key: str) -> Path:
         return self.dir / f"{key}.npy"
 

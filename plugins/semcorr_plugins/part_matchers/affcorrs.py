@@ -45,6 +45,7 @@ Shared helpers (validation, cropping, features, k-means) are also used by ``near
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,6 +57,8 @@ import torch.nn.functional as F
 from semcorr.contracts import Backbone, PartMatcher
 from semcorr.registry import create_backbone
 from semcorr.types import PartMatch
+
+log = logging.getLogger(__name__)
 
 EPS = 1e-6
 
@@ -263,20 +266,45 @@ class BackboneMatcherBase(PartMatcher):
         self.input_size = input_size
         self.margin = float(margin)
         self._demo_features: dict[tuple, torch.Tensor] = {}  # the demo's crop descriptors, by content
+        self.descriptor_cache: Any = None  # a FeatureCache on disk for them as well (use_descriptor_cache)
+
+    def use_descriptor_cache(self, cache: Any) -> None:
+        """Keep the demonstration's crop descriptors in ``cache`` (a :class:`~semcorr.perception.features.FeatureCache`)
+        as well, so that a new process matching against the same demonstration skips their backbone passes
+        (``semcorr predict`` does this); None: in this process's memory only (the default)."""
+        self.descriptor_cache = cache
 
     def demo_features(self, image: np.ndarray, crop: SquareCrop) -> torch.Tensor:
         """:func:`crop_features` of the demonstration image, remembered by its content and crop: every novel
         scene matched against one demonstration reuses them (half the backbone passes of a match). The last
-        :data:`DEMO_FEATURES_KEPT` entries are kept."""
+        :data:`DEMO_FEATURES_KEPT` entries are kept; with a :meth:`use_descriptor_cache` the disk is asked
+        before the backbone runs, and told after."""
         import hashlib
 
         key = (hashlib.sha1(np.ascontiguousarray(image).data).hexdigest(), image.shape, crop)
         feats = self._demo_features.pop(key, None)
         if feats is None:
-            feats = crop_features(self.backbone, image, crop)
+            feats = self._cached_crop_features(image, crop)
         self._demo_features[key] = feats  # most recent last
         while len(self._demo_features) > DEMO_FEATURES_KEPT:
             self._demo_features.pop(next(iter(self._demo_features)))
+        return feats
+
+    def _cached_crop_features(self, image: np.ndarray, crop: SquareCrop) -> torch.Tensor:
+        cache = self.descriptor_cache
+        if cache is None:
+            return crop_features(self.backbone, image, crop)
+        key = cache.crop_key(image, self.backbone, {"row0": crop.row0, "col0": crop.col0, "side": crop.side,
+                                                    "size": crop.size})
+        h, w = self.backbone.grid_size(crop.size, crop.size)
+        stored = cache.get(key, (h, w, self.backbone.feature_dim))
+        if stored is not None:
+            return torch.from_numpy(stored).to(backbone_device(self.backbone))
+        feats = crop_features(self.backbone, image, crop)
+        try:
+            cache.put(key, feats.cpu().numpy())
+        except OSError as exc:  # a read-only or full cache folder costs the next process time, nothing else
+            log.warning("could not keep the demonstration's descriptors in %s (%s)", cache.dir, exc.strerror or exc)
         return feats
 
     def check_instance(self) -> list[str]:
