@@ -286,7 +286,7 @@ def _predict(ns: argparse.Namespace, ckpt: Path, scenes: list[Scene], demo: Any,
         if backbone is not None:
             backbone.to(device)
         matcher = create_part_matcher(ns.part_matcher) if novel_roi == "matcher" else None
-        if hasattr(matcher, "use_descriptor_cache"):  # the demonstration's descriptors from the last process
+        if matcher is not None:  # the demonstration's descriptors from the last process
             from semcorr.perception.features import FeatureCache
 
             matcher.use_descriptor_cache(FeatureCache())

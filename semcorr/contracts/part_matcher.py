@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -42,3 +42,8 @@ class PartMatcher(Contract, ABC):
         demo_object_mask: np.ndarray | None = None,
         novel_object_mask: np.ndarray | None = None,
     ) -> PartMatch: ...
+
+    def use_descriptor_cache(self, cache: Any) -> None:
+        """Where the matcher may keep what it computes of a demonstration for later processes: ``cache`` is a
+        :class:`~semcorr.perception.features.FeatureCache` (``semcorr predict`` passes the user's), None for
+        none. A matcher that keeps nothing ignores it (this default)."""
