@@ -176,26 +176,27 @@ class FeatureCache:
         self.misses = 0
 
     @staticmethod
+    def _image_digest(image: np.ndarray) -> str:
+        image = np.ascontiguousarray(image)
+        return hashlib.sha256(image.tobytes() + repr((image.shape, str(image.dtype))).encode()).hexdigest()
+
+    @staticmethod
+    def _spec_key(image: np.ndarray, backbone: Backbone, **fields: Any) -> str:
+        spec = {"format": CACHE_FORMAT, "image": FeatureCache._image_digest(image), "backbone": backbone_name(backbone),
+                "backbone_config": backbone.config(), **fields}
+        return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+
+    @staticmethod
     def key(image: np.ndarray, backbone: Backbone, settings: FeatureSettings, box: tuple[int, int, int, int],
             input_hw: tuple[int, int]) -> str:
-        image = np.ascontiguousarray(image)
-        digest = hashlib.sha256(image.tobytes() + repr((image.shape, str(image.dtype))).encode()).hexdigest()
-        spec = {
-            "format": CACHE_FORMAT, "image": digest, "backbone": backbone_name(backbone),
-            "backbone_config": backbone.config(), "settings": settings.config(),
-            "box": [int(v) for v in box], "input_hw": [int(v) for v in input_hw],
-        }
-        return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+        return FeatureCache._spec_key(image, backbone, settings=settings.config(), box=[int(v) for v in box],
+                                      input_hw=[int(v) for v in input_hw])
 
     @staticmethod
     def crop_key(image: np.ndarray, backbone: Backbone, crop: dict[str, Any]) -> str:
         """Key of the descriptors a part matcher computes on one crop of ``image`` (what the backbone runs on,
         (H, W, in_channels) uint8); ``crop`` says where and at what size (JSON-able)."""
-        image = np.ascontiguousarray(image)
-        digest = hashlib.sha256(image.tobytes() + repr((image.shape, str(image.dtype))).encode()).hexdigest()
-        spec = {"format": CACHE_FORMAT, "kind": "part matcher crop", "image": digest, "backbone": backbone_name(backbone),
-                "backbone_config": backbone.config(), "crop": crop}
-        return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()
+        return FeatureCache._spec_key(image, backbone, kind="part matcher crop", crop=crop)
 
     def path(self, key: str) -> Path:
         return self.dir / f"{key}.npy"

@@ -46,7 +46,7 @@ Shared helpers (validation, cropping, features, k-means) are also used by ``near
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import cv2
@@ -294,8 +294,7 @@ class BackboneMatcherBase(PartMatcher):
         cache = self.descriptor_cache
         if cache is None:
             return crop_features(self.backbone, image, crop)
-        key = cache.crop_key(image, self.backbone, {"row0": crop.row0, "col0": crop.col0, "side": crop.side,
-                                                    "size": crop.size})
+        key = cache.crop_key(image, self.backbone, asdict(crop))
         h, w = self.backbone.grid_size(crop.size, crop.size)
         stored = cache.get(key, (h, w, self.backbone.feature_dim))
         if stored is not None:
