@@ -160,6 +160,11 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
                              "(the colour image, the paper's; default), shaded (the view's depth, smoothed, its normals "
                              "lit from the camera, grey: no texture) or rgb+shaded (both, features side by side); a "
                              "training setting of the methods with features")
+    parser.add_argument("--feature-pca", type=int, default=None, metavar="K",
+                        help="the feature methods' models see each object's descriptors projected onto the K "
+                             "principal directions of that object's training descriptors (fitted on the "
+                             "demonstrations, kept in the checkpoint) instead of all of them (default 0: all, the "
+                             "paper's); a training setting of the methods with features")
     parser.add_argument("--depth-noise", type=float, default=0.0, metavar="M",
                         help="depth-camera noise on every simulated view (demonstrations and test scenes): standard "
                              "deviation in metres at 1 m, growing with the range squared, e.g. 0.002 (default 0: the "
@@ -241,6 +246,14 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         profile.yaw_frame = ns.yaw_frame
     if ns.feature_image is not None:
         profile.feature_image = ns.feature_image
+    if ns.feature_pca is not None:
+        if ns.feature_pca < 0:
+            raise InputError(f"--feature-pca must be 0 (off) or a number of directions >= 1, got {ns.feature_pca}")
+        profile.feature_pca = ns.feature_pca
+        cued = [m for m in methods if METHODS[m].features and METHODS[m].region_cue]
+        if ns.feature_pca and cued:
+            raise InputError(f"--feature-pca projects the backbone's descriptors, and {', '.join(cued)} carry the region "
+                             "cue among them: run those without --feature-pca")
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
             raise InputError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")

@@ -162,6 +162,7 @@ class BenchConfig:
             **({"yaw_frame": p.yaw_frame} if p.yaw_frame != DEFAULT_YAW_FRAME else {}),  # likewise
             **({"loss_weights": p.loss_weights} if p.loss_weights else {}),  # likewise
             **({"depth_noise": self.depth_noise} if self.depth_noise else {}),  # likewise (the test scenes too)
+            **({"feature_pca": p.feature_pca} if p.feature_pca and METHODS[method].features else {}),  # likewise
             **({"rotation_augment": "none"} if METHODS[method].se3_equivariant else {}),
         }
 

@@ -76,6 +76,9 @@ class Profile:
     #: view's depth shaded, no texture: the shaded_depth backbone around ``backbone``) or "rgb+shaded" (both,
     #: side by side). The part matcher keeps its own backbone.
     feature_image: str = "rgb"
+    #: the feature methods' models see each object's descriptors projected onto their k principal directions on
+    #: the training pairs (CrossPoseModule feature_pca; 0 = all of them, the paper's)
+    feature_pca: int = 0
     part_matcher: str = "affcorrs"
     part_matcher_kwargs: dict = field(default_factory=dict)
     #: objects per family in the task's pools (``Task.pairs``' ``n_objects``; "n_mugs" in the training key, its

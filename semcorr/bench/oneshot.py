@@ -77,6 +77,9 @@ class OneShotConfig:
     #: weights of the losses (CrossPoseModule lambda_disp / lambda_corr / lambda_cons, eq 12) that differ from
     #: the module's defaults; empty = the defaults
     loss_weights: dict = field(default_factory=dict)
+    #: the model sees each object's descriptors projected onto their k principal directions on the training
+    #: pairs (CrossPoseModule feature_pca; 0 = all of them)
+    feature_pca: int = 0
     seed: int = 0
     setting: str = "upright"
     refine: bool = True
@@ -216,7 +219,8 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
                              backbone=cfg.backbone if cfg.model_features else None,
                              backbone_kwargs=dict(cfg.backbone_kwargs) if cfg.model_features and cfg.backbone_kwargs
                              else None, objects=cfg.objects,
-                             yaw_frame=cfg.yaw_frame, **cfg.loss_weights)
+                             yaw_frame=cfg.yaw_frame, feature_pca=cfg.feature_pca if cfg.model_features else 0,
+                             **cfg.loss_weights)
     from semcorr.wandb_run import PROJECT, wandb_dirs, wandb_logger_kwargs
 
     with wandb_dirs(run_dir):  # W&B keeps every file of its own run folder's run in it

@@ -62,6 +62,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
                             setting=cfg.setting,
                             view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
                             yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),
+                            feature_pca=p.feature_pca if m.features else 0,
                             wandb_command=f"bench {cfg.task}", wandb_group=f"bench-{ws.out.resolve().name}")
         t_train = time.perf_counter()
         module, _ = fit_pairs(pairs, one, run_dir, logger=logger)

@@ -189,7 +189,7 @@ def _is_tensor_dict(d: dict) -> bool:
 def _check_model_class(path: Path, ckpt: dict[str, Any], cls: type) -> None:
     """``ckpt`` was written by a :data:`MODULE_CLASS`: no foreign class path, no hyper-parameter that is not an
     init argument of ``cls`` (that class or :class:`~semcorr.model.predictor.CrossPosePredictor`, whose
-    arguments are the same), only ``model.*`` weights."""
+    arguments are the same), only ``model.*`` weights (and the descriptors' projection)."""
     hp = ckpt["hyper_parameters"]
     known = set(inspect.signature(cls.__init__).parameters) - {"self"}
     class_path = hp.get("_class_path")
@@ -199,7 +199,10 @@ def _check_model_class(path: Path, ckpt: dict[str, Any], cls: type) -> None:
     if unknown:
         shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
         raise _fail(path, f"written by another model class: its hyper-parameters {shown} are not {MODULE_CLASS}'s")
-    foreign = sorted(k for k in ckpt["state_dict"] if not str(k).startswith("model."))
+    from semcorr.model.predictor import FEATURE_PROJECTION_BUFFERS
+
+    foreign = sorted(k for k in ckpt["state_dict"]
+                     if not str(k).startswith("model.") and k not in FEATURE_PROJECTION_BUFFERS)
     if foreign or not ckpt["state_dict"]:
         what = f"weights {', '.join(map(str, foreign[:3]))} are not" if foreign else "no weights are"
         raise _fail(path, f"written by another model class: {what} those of a {MODULE_CLASS} (model.*)")

@@ -8,6 +8,7 @@ import lightning as L
 import torch
 
 from semcorr.contracts.model import CrossPoseModel
+from semcorr.errors import InputError
 from semcorr.geometry import rotation_error_deg, transform_points
 from semcorr.model.losses import cross_pose_losses
 from semcorr.model.predictor import CrossPoseFrames, check_module_arguments
@@ -36,7 +37,9 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
     geometry only), so prediction can compute the novel scene's features the same way; ``objects`` records
     which clouds the model was trained on (``"region"``: the regions of interaction; ``"whole"``: the whole
     objects; ``"cue"``: the whole objects with the region as one more feature channel), so prediction feeds it
-    the same kind.
+    the same kind. ``feature_pca`` = k > 0: the model sees each object's descriptors projected onto the k
+    principal directions of that object's training descriptors (fitted once, when the fit starts, and kept in
+    the checkpoint: :meth:`~semcorr.model.predictor.CrossPoseFrames.fit_feature_projection`), not all C of them.
     """
 
     def __init__(
@@ -54,18 +57,26 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - jsonargparse needs a plain default
         objects: Literal["region", "whole", "cue"] = "region",
         yaw_frame: Literal["none", "layout"] = "none",
+        feature_pca: int = 0,
     ) -> None:
         super().__init__()
-        check_module_arguments(length_scale, objects, yaw_frame, "CrossPoseModule")
+        check_module_arguments(length_scale, objects, yaw_frame, "CrossPoseModule", feature_dim, feature_pca)
         self.save_hyperparameters()
-        self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
+        width = self._init_feature_projection(feature_dim, feature_pca)
+        self.model = create_model(model, feature_dim=width, **(model_kwargs or {}))
         self.feature_dim = feature_dim
         self._val_errors: list[torch.Tensor] = []
 
     def on_fit_start(self) -> None:
-        """Shows the model its training pairs (:meth:`observe_pairs`), when the fit has a data module with pairs;
-        nothing for a model that keeps nothing."""
+        """Fits the descriptors' projection (``feature_pca`` > 0, once: a fit resumed from its checkpoint keeps
+        it) and shows the model its training pairs (:meth:`observe_pairs`), when the fit has a data module with
+        pairs; nothing for a model that keeps nothing."""
         all_pairs = getattr(getattr(self.trainer, "datamodule", None), "all_pairs", None)
+        if self._projects_features and not bool(self.feature_projection_fitted):
+            if all_pairs is None:
+                raise InputError("model.feature_pca: the projection is fitted on the training pairs, and this fit's "
+                                 "data module gives none (no all_pairs()); use a semcorr data module or feature_pca 0")
+            self.fit_feature_projection(all_pairs())
         if all_pairs is None or type(self.model).observe_training_pairs is CrossPoseModel.observe_training_pairs:
             return
         self.observe_pairs(all_pairs())
@@ -80,7 +91,8 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
             pb = torch.as_tensor(pair.points_b, dtype=torch.float32, device=self.device)[None]
             pa_n, _, frame = self._normalise(pa, pb, self._up(pair.up, 1))
             points.append(pa_n[0])
-            feats.append(torch.as_tensor(pair.feats_a, dtype=torch.float32, device=self.device))
+            feats.append(self._project_features(torch.as_tensor(pair.feats_a, dtype=torch.float32, device=self.device),
+                                                "a"))
             later.append(None if pair.later_a is None else self._in_frame(  # normalised as A's points are
                 torch.as_tensor(pair.later_a, dtype=torch.float32, device=self.device)[None], frame)[0])
         self.model.observe_training_pairs(points, feats, later_a=later)
@@ -90,7 +102,8 @@ class CrossPoseModule(CrossPoseFrames, L.LightningModule):
         up = self._up(batch.get("up"), batch["points_a"].shape[0])
         pa, pb, frame = self._normalise(batch["points_a"], batch["points_b"], up)
         T_gt = batch["T_goal_from_start"].float()
-        out = self.model(pa, batch["feats_a"], pb, batch["feats_b"])
+        out = self.model(pa, self._project_features(batch["feats_a"], "a"), pb,
+                         self._project_features(batch["feats_b"], "b"))
         losses = cross_pose_losses(
             out, pa, pb, self._to_normalised_T(T_gt, frame),
             self.hparams.lambda_disp, self.hparams.lambda_corr, self.hparams.lambda_cons,

@@ -29,13 +29,31 @@ from semcorr.timing import stage
 #: as a bigger batch only adds memory traffic
 YAW_BATCH_ELEMENTS = 1 << 22
 
+#: the module's own buffers beside the model's weights (``model.*``): the descriptors' projection of
+#: ``feature_pca`` > 0 (:meth:`CrossPoseFrames.fit_feature_projection`)
+FEATURE_PROJECTION_BUFFERS = ("feature_mean_a", "feature_basis_a", "feature_mean_b", "feature_basis_b",
+                              "feature_projection_fitted")
 
-def check_module_arguments(length_scale: float, objects: str, yaw_frame: str, who: str) -> None:
+
+def check_module_arguments(length_scale: float, objects: str, yaw_frame: str, who: str, feature_dim: int = 0,
+                           feature_pca: int = 0) -> None:
     """The init checks shared by :class:`CrossPosePredictor` and ``CrossPoseModule``."""
     if length_scale <= 0:
         raise InputError(f"{who}: length_scale must be > 0 metres, got {length_scale} (model.length_scale)")
     check_objects(objects, who)
     check_yaw_frame(yaw_frame, who)
+    if isinstance(feature_pca, bool) or not isinstance(feature_pca, int) or feature_pca < 0:
+        raise InputError(f"{who}: feature_pca must be an integer >= 0 (0 = the descriptors as they are), got "
+                         f"{feature_pca!r} (model.feature_pca)")
+    if feature_pca and not feature_dim:
+        raise InputError(f"{who}: feature_pca={feature_pca} projects the descriptors, but the model has none "
+                         "(feature_dim=0, geometry only); set feature_pca to 0 or train with a backbone's features")
+    if feature_pca and objects == "cue":
+        raise InputError(f"{who}: feature_pca projects the backbone's descriptors, and the \"cue\" objects carry the "
+                         "region as one more channel among them; use objects \"region\" or \"whole\", or feature_pca 0")
+    if feature_pca > feature_dim:
+        raise InputError(f"{who}: feature_pca={feature_pca} is more directions than the descriptors have "
+                         f"(feature_dim={feature_dim}); use at most {feature_dim}")
 
 
 class HParams(dict):
@@ -60,6 +78,63 @@ class CrossPoseFrames:
 
     hparams: Any
     model: nn.Module
+
+    # ------------------------------------------------------------------ feature projection
+    def _init_feature_projection(self, feature_dim: int, feature_pca: int) -> int:
+        """Registers the buffers of the descriptors' projection (``feature_pca`` > 0: per object, the mean (C,)
+        and the top ``feature_pca`` principal directions (C, k) of its training descriptors, filled by
+        :meth:`fit_feature_projection` and kept in the checkpoint) and returns the width the model is built
+        for."""
+        if not feature_pca:
+            return feature_dim
+        for side in ("a", "b"):
+            self.register_buffer(f"feature_mean_{side}", torch.zeros(feature_dim))
+            self.register_buffer(f"feature_basis_{side}", torch.zeros(feature_dim, feature_pca))
+        self.register_buffer("feature_projection_fitted", torch.zeros((), dtype=torch.bool))
+        return feature_pca
+
+    @property
+    def _projects_features(self) -> bool:
+        return bool(self.hparams.get("feature_pca", 0))
+
+    def fit_feature_projection(self, pairs) -> None:
+        """Fits the projection of ``feature_pca`` = k > 0 on the training pairs ``pairs``
+        (:class:`~semcorr.model.data.TrainingPair`): for A and for B apart, the mean of all their points'
+        descriptors and the k principal directions of the centred descriptors (an SVD, in float64; each
+        direction's sign set so its largest entry is positive; zero directions past the descriptors' rank, at
+        float32 precision)."""
+        k, C = int(self.hparams.feature_pca), int(self.hparams.feature_dim)
+        if not pairs:
+            raise InputError("feature_pca: the projection is fitted on the training pairs' descriptors, and there are "
+                             "none; give the fit its training pairs")
+        for side in ("a", "b"):
+            X = np.concatenate([np.asarray(getattr(p, f"feats_{side}"), np.float64) for p in pairs])  # (ΣN, C)
+            if X.ndim != 2 or X.shape[1] != C:
+                raise InputError(f"feature_pca: the training pairs' feats_{side} are {X.shape[1:]} wide, the model "
+                                 f"was built for feature_dim={C}")
+            mean = X.mean(axis=0)
+            _, sv, Vt = np.linalg.svd(X - mean, full_matrices=False)
+            basis = np.zeros((C, k))
+            # the rank as numpy's matrix_rank counts it, at the float32 precision the descriptors come in
+            rank = int((sv > sv[0] * max(X.shape) * np.finfo(np.float32).eps).sum()) if sv.size and sv[0] > 0 else 0
+            basis[:, :min(k, rank)] = Vt[:min(k, rank)].T
+            flip = np.sign(basis[np.abs(basis).argmax(axis=0), np.arange(k)])
+            basis *= np.where(flip == 0, 1.0, flip)
+            getattr(self, f"feature_mean_{side}").copy_(torch.from_numpy(mean))
+            getattr(self, f"feature_basis_{side}").copy_(torch.from_numpy(basis))
+        self.feature_projection_fitted.fill_(True)
+
+    def _project_features(self, feats: torch.Tensor, side: str) -> torch.Tensor:
+        """(…, C) descriptors of object ``side`` ("a" or "b") → (…, k) with ``feature_pca`` = k, else as given:
+        ``(f - mean) @ basis``."""
+        if not self._projects_features:
+            return feats
+        if not bool(self.feature_projection_fitted):
+            raise InputError("feature_pca: the descriptors' projection was never fitted (fit_feature_projection on the "
+                             "training pairs, which a fit does before its first step); train the model, or load a "
+                             "checkpoint of a finished fit")
+        mean, basis = getattr(self, f"feature_mean_{side}"), getattr(self, f"feature_basis_{side}")
+        return (feats - mean.to(feats.dtype)) @ basis.to(feats.dtype)
 
     # ------------------------------------------------------------------ normalisation
     def _normalise(self, points_a: torch.Tensor, points_b: torch.Tensor, up: torch.Tensor):
@@ -164,6 +239,7 @@ class CrossPoseFrames:
         if single:
             tensors = [t.unsqueeze(0) for t in tensors]
         pa, fa, pb, fb = (t.to(self.device, torch.float32) for t in tensors)
+        fa, fb = self._project_features(fa, "a"), self._project_features(fb, "b")
         was_training = self.training
         self.eval()
         try:
@@ -201,14 +277,16 @@ class CrossPosePredictor(CrossPoseFrames, nn.Module):
         up_axis: list[float] = [0.0, -1.0, 0.0],  # noqa: B006 - the same signature as CrossPoseModule
         objects: Literal["region", "whole", "cue"] = "region",
         yaw_frame: Literal["none", "layout"] = "none",
+        feature_pca: int = 0,
     ) -> None:
         super().__init__()
-        check_module_arguments(length_scale, objects, yaw_frame, "CrossPosePredictor")
+        check_module_arguments(length_scale, objects, yaw_frame, "CrossPosePredictor", feature_dim, feature_pca)
         self.hparams = HParams(model=model, model_kwargs=model_kwargs, feature_dim=feature_dim, lr=lr,
                                lambda_disp=lambda_disp, lambda_corr=lambda_corr, lambda_cons=lambda_cons,
                                length_scale=length_scale, backbone=backbone, backbone_kwargs=backbone_kwargs,
-                               up_axis=list(up_axis), objects=objects, yaw_frame=yaw_frame)
-        self.model = create_model(model, feature_dim=feature_dim, **(model_kwargs or {}))
+                               up_axis=list(up_axis), objects=objects, yaw_frame=yaw_frame, feature_pca=feature_pca)
+        width = self._init_feature_projection(feature_dim, feature_pca)
+        self.model = create_model(model, feature_dim=width, **(model_kwargs or {}))
         self.feature_dim = feature_dim
 
     @property
@@ -219,4 +297,4 @@ class CrossPosePredictor(CrossPoseFrames, nn.Module):
         return torch.device("cpu")
 
 
-__all__ = ["YAW_BATCH_ELEMENTS", "CrossPoseFrames", "CrossPosePredictor", "HParams", "check_module_arguments"]
+__all__ = ["FEATURE_PROJECTION_BUFFERS", "YAW_BATCH_ELEMENTS", "CrossPoseFrames", "CrossPosePredictor", "HParams", "check_module_arguments"]
