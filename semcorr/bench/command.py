@@ -165,6 +165,12 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
                              "principal directions of that object's training descriptors (fitted on the "
                              "demonstrations, kept in the checkpoint) instead of all of them (default 0: all, the "
                              "paper's); a training setting of the methods with features")
+    parser.add_argument("--feature-copies", type=int, default=None, metavar="K",
+                        help="the feature methods train on their descriptors in K photometric copies of each "
+                             "demonstration's image as well (objects retextured over the view's shaded depth, cut-outs, "
+                             "colour jitter, grayscale, blur; semcorr.perception.photometric), one of the K + 1 drawn "
+                             "per sample (default 0: the image as recorded); a training setting of the methods with "
+                             "features")
     parser.add_argument("--depth-noise", type=float, default=0.0, metavar="M",
                         help="depth-camera noise on every simulated view (demonstrations and test scenes): standard "
                              "deviation in metres at 1 m, growing with the range squared, e.g. 0.002 (default 0: the "
@@ -246,6 +252,10 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         profile.yaw_frame = ns.yaw_frame
     if ns.feature_image is not None:
         profile.feature_image = ns.feature_image
+    if ns.feature_copies is not None:
+        if ns.feature_copies < 0:
+            raise InputError(f"--feature-copies must be 0 (off) or a number of copies >= 1, got {ns.feature_copies}")
+        profile.feature_copies = ns.feature_copies
     if ns.feature_pca is not None:
         if ns.feature_pca < 0:
             raise InputError(f"--feature-pca must be 0 (off) or a number of directions >= 1, got {ns.feature_pca}")

@@ -163,6 +163,7 @@ class BenchConfig:
             **({"loss_weights": p.loss_weights} if p.loss_weights else {}),  # likewise
             **({"depth_noise": self.depth_noise} if self.depth_noise else {}),  # likewise (the test scenes too)
             **({"feature_pca": p.feature_pca} if p.feature_pca and METHODS[method].features else {}),  # likewise
+            **({"feature_copies": p.feature_copies} if p.feature_copies and METHODS[method].features else {}),  # likewise
             **({"rotation_augment": "none"} if METHODS[method].se3_equivariant else {}),
         }
 

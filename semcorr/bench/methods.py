@@ -79,6 +79,9 @@ class Profile:
     #: the feature methods' models see each object's descriptors projected onto their k principal directions on
     #: the training pairs (CrossPoseModule feature_pca; 0 = all of them, the paper's)
     feature_pca: int = 0
+    #: the feature methods' training pairs also hold their descriptors in K photometric copies of the
+    #: demonstration's image, one of the K + 1 drawn per sample (training_pair feature_copies; 0 = off)
+    feature_copies: int = 0
     part_matcher: str = "affcorrs"
     part_matcher_kwargs: dict = field(default_factory=dict)
     #: objects per family in the task's pools (``Task.pairs``' ``n_objects``; "n_mugs" in the training key, its

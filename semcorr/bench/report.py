@@ -198,7 +198,10 @@ def _feature_image_text(cfg: BenchConfig) -> str:
 def _feature_pca_text(cfg: BenchConfig) -> str:
     """The feature methods' projection of the descriptors in words (empty when off)."""
     k = cfg.profile.feature_pca
-    return f", feature methods' descriptors projected on their {k} principal directions" if k else ""
+    text = f", feature methods' descriptors projected on their {k} principal directions" if k else ""
+    copies = cfg.profile.feature_copies
+    return text + (f", feature methods trained on {copies} photometric copies of each demonstration's image too"
+                   if copies else "")
 
 
 def _depth_noise_text(cfg: BenchConfig) -> str:

@@ -129,11 +129,13 @@ def _run_and_save(ws: Workspace, method: str, shots: int, seed: int, progress,
 
 def _warm(ws: Workspace, pending: list[tuple[int, int, str]]) -> None:
     """Build what parallel workers would otherwise race to write: assets (done by the Workspace), and the
-    training demos' features in the on-disk cache."""
+    training demos' features (and those of their photometric copies) in the on-disk cache."""
     for seed, shots, method in pending:
         if METHODS[method].features:
             for i in train_indices(len(ws.train_pool), shots, seed):
                 ws.roi(i)
+                if ws.cfg.profile.feature_copies:
+                    ws.pair(i, True, METHODS[method].objects)
 
 
 def _run_job(cfg: BenchConfig, out: Path, seed: int, shots: int, method: str,
@@ -291,6 +293,7 @@ def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         "task": cfg.task, "setting": cfg.setting, "backbone": cfg.profile.backbone,
         **({"feature_image": cfg.profile.feature_image} if cfg.profile.feature_image != "rgb" else {}),
         **({"feature_pca": cfg.profile.feature_pca} if cfg.profile.feature_pca else {}),
+        **({"feature_copies": cfg.profile.feature_copies} if cfg.profile.feature_copies else {}),
         "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "refine_contact_radius": cfg.refine_contact_radius, "yaws": cfg.yaws, "max_points": cfg.max_points, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,

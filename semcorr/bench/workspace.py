@@ -78,7 +78,8 @@ class Workspace:
             pair = training_pair(self.demo(i), self.roi(i), objects,
                                  self.backbone() if features else None,
                                  {"source": self.demo(i).name, "backbone": self.cfg.profile.model_backbone()[0]},
-                                 feature_cache_dir=self.feature_cache)
+                                 feature_cache_dir=self.feature_cache,
+                                 feature_copies=self.cfg.profile.feature_copies if features else 0)
             if not features:  # geometry only: no backbone channels (a region cue's own channel stays)
                 keep = CUE_CHANNELS if objects == "cue" else 0
                 pair = replace(pair, feats_a=pair.feats_a[:, pair.feature_dim - keep:],

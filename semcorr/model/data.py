@@ -25,6 +25,7 @@ from semcorr.geometry import transform_points
 from semcorr.paths import atomic_write_bytes
 
 _ARRAYS = ("points_a", "feats_a", "points_b", "feats_b", "T_goal_from_start")
+_OPTIONAL = ("up", "later_a", "feats_a_copies", "feats_b_copies")
 
 
 @dataclass
@@ -35,7 +36,10 @@ class TrainingPair:
     frame, e.g. the table normal seen by the demo camera, or None when unknown. ``later_a``: (K, 3) float32
     more points of A, seen in the demonstration's later frames and moved back to A's placement in ``points_a``
     (:func:`semcorr.perception.later_view.later_view`), or None: not trained on, but shown to a model that keeps
-    what A looks like (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`)."""
+    what A looks like (:meth:`~semcorr.contracts.model.CrossPoseModel.observe_training_pairs`).
+    ``feats_a_copies`` / ``feats_b_copies``: (K, N, C) / (K, M, C) float32 descriptors of the same points in K
+    photometric copies of the demonstration's image (:func:`semcorr.perception.pipeline.feature_copies`), or
+    None; training draws one of the K + 1 versions per sample (0: ``feats_a``/``feats_b``)."""
 
     points_a: np.ndarray
     feats_a: np.ndarray
@@ -45,10 +49,17 @@ class TrainingPair:
     meta: dict = field(default_factory=dict)
     up: np.ndarray | None = None
     later_a: np.ndarray | None = None
+    feats_a_copies: np.ndarray | None = None
+    feats_b_copies: np.ndarray | None = None
 
     @property
     def feature_dim(self) -> int:
         return int(self.feats_a.shape[1])
+
+    @property
+    def feature_copies(self) -> int:
+        """K, the photometric copies of the descriptors the pair holds (0: none)."""
+        return 0 if self.feats_a_copies is None else int(self.feats_a_copies.shape[0])
 
 
 def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingPair:
@@ -104,6 +115,7 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
             raise InputError(f"{where}: field 'later_a' must be a finite (K, 3) array of points (more of A, in its "
                              f"placement in 'points_a') or None, got shape {later_a.shape}")
         later_a = later_a.astype(np.float32)
+    copies = _validate_copies(pair, arrays, where)
     return TrainingPair(
         points_a=arrays["points_a"].astype(np.float32),
         feats_a=arrays["feats_a"].astype(np.float32),
@@ -113,14 +125,41 @@ def validate_pair(pair: TrainingPair, where: str = "training pair") -> TrainingP
         meta=dict(pair.meta),
         up=up,
         later_a=later_a,
+        **copies,
     )
+
+
+def _validate_copies(pair: TrainingPair, arrays: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray | None]:
+    """The pair's ``feats_*_copies`` as float32, checked: both or neither, (K, N, C) for each object's (N, C)
+    descriptors, the same K, finite."""
+    given = {obj: getattr(pair, f"feats_{obj}_copies") for obj in ("a", "b")}
+    if all(v is None for v in given.values()):
+        return {"feats_a_copies": None, "feats_b_copies": None}
+    if any(v is None for v in given.values()):
+        raise InputError(f"{where}: 'feats_a_copies' and 'feats_b_copies' come together (the copies of one image); "
+                         "give both or neither")
+    out, ks = {}, set()
+    for obj, copies in given.items():
+        copies = np.asarray(copies)
+        feats = arrays[f"feats_{obj}"]
+        if copies.ndim != 3 or copies.shape[1:] != feats.shape or not np.issubdtype(copies.dtype, np.number):
+            raise InputError(f"{where}: field 'feats_{obj}_copies' must be (K, N, C) = (K, {feats.shape[0]}, "
+                             f"{feats.shape[1]}) like 'feats_{obj}', got shape {copies.shape}")
+        if not np.isfinite(copies).all():
+            raise InputError(f"{where}: 'feats_{obj}_copies' contain NaN or inf")
+        ks.add(copies.shape[0])
+        out[f"feats_{obj}_copies"] = copies.astype(np.float32)
+    if len(ks) != 1:
+        raise InputError(f"{where}: 'feats_a_copies' and 'feats_b_copies' hold {sorted(ks)} copies; they must hold "
+                         "the same number (one per copy of the image)")
+    return out
 
 
 def save_pair(path: str | Path, pair: TrainingPair) -> Path:
     """Write ``pair`` to ``path`` (.npz, atomic); ``meta`` is stored as JSON."""
     pair = validate_pair(pair, f"save_pair({path})")
     buf = io.BytesIO()
-    extra = {name: getattr(pair, name) for name in ("up", "later_a") if getattr(pair, name) is not None}
+    extra = {name: getattr(pair, name) for name in _OPTIONAL if getattr(pair, name) is not None}
     np.savez(buf, **{name: getattr(pair, name) for name in _ARRAYS}, **extra, meta=np.array(json.dumps(pair.meta)))
     return atomic_write_bytes(path, buf.getvalue())
 
@@ -143,8 +182,7 @@ def load_pair(path: str | Path) -> TrainingPair:
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: field 'meta' is not valid JSON ({exc})") from exc
         pair = TrainingPair(**{name: data[name] for name in _ARRAYS}, meta=meta,
-                            up=data["up"] if "up" in data.files else None,
-                            later_a=data["later_a"] if "later_a" in data.files else None)
+                            **{name: data[name] if name in data.files else None for name in _OPTIONAL})
     return validate_pair(pair, str(path))
 
 
@@ -321,11 +359,16 @@ class CrossPoseDataset(Dataset):
             pa, pb = transform_points(S, pa), transform_points(S, pb)
             T = S @ T @ np.linalg.inv(S)  # rotation unchanged, translation scaled: still rigid
         drop = self.feature_dropout > 0 and rng.random() < self.feature_dropout
+        feats_a, feats_b = pair.feats_a, pair.feats_b
+        if pair.feature_copies:  # drawn only when the pair has copies: the samples of earlier runs stay the same
+            copy = int(rng.integers(0, pair.feature_copies + 1))  # 0: the demonstration's own image
+            if copy:
+                feats_a, feats_b = pair.feats_a_copies[copy - 1], pair.feats_b_copies[copy - 1]
         return {
             "points_a": torch.from_numpy(pa.astype(np.float32)),
-            "feats_a": self._features(pair.feats_a[idx_a], rng, drop),
+            "feats_a": self._features(feats_a[idx_a], rng, drop),
             "points_b": torch.from_numpy(pb.astype(np.float32)),
-            "feats_b": self._features(pair.feats_b[idx_b], rng, drop),
+            "feats_b": self._features(feats_b[idx_b], rng, drop),
             "T_goal_from_start": torch.from_numpy(T.astype(np.float32)),
             "up": torch.from_numpy(up.astype(np.float32)),
             "index_a": torch.from_numpy(idx_a),

@@ -39,14 +39,33 @@ def interaction_view_of_a(demo: Any, roi: Any, points_a: np.ndarray) -> np.ndarr
     return later if len(later) else None
 
 
+def with_feature_copies(pair: TrainingPair, demo: Any, pixels: tuple[np.ndarray, np.ndarray], backbone: Any,
+                        copies: int, feature_cache_dir: Any = None, cue: bool = False) -> TrainingPair:
+    """``pair`` with the descriptors of ``copies`` photometric copies of ``demo``'s image at its points' pixels
+    ``pixels`` (:func:`semcorr.perception.pipeline.feature_copies`); ``cue``: the pair's last channel is a region
+    cue, kept as it is in every copy."""
+    from semcorr.perception.pipeline import feature_copies
+
+    fa, fb = feature_copies(demo, pixels, backbone, copies, feature_cache_dir=feature_cache_dir)
+    if cue:
+        fa = np.concatenate([fa, np.broadcast_to(pair.feats_a[None, :, -1:], (*fa.shape[:2], 1))], axis=2)
+        fb = np.concatenate([fb, np.broadcast_to(pair.feats_b[None, :, -1:], (*fb.shape[:2], 1))], axis=2)
+    return replace(pair, feats_a_copies=fa, feats_b_copies=fb)
+
+
 def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[str, Any],
-                  feature_cache_dir: Any = None) -> TrainingPair:
+                  feature_cache_dir: Any = None, feature_copies: int = 0) -> TrainingPair:
     """The training pair of demonstration ``demo`` whose region of interaction is ``roi``: the regions
     (``objects="region"``) or the whole first-frame object clouds with the same demonstrated motion and up
     direction (``"whole"``; features from ``backbone``, None = geometry only), or those whole clouds with the
     region as one more feature channel (``"cue"``: :func:`semcorr.perception.cue.with_region_cue`, marking the
     points of the region's clouds ``roi.a``/``roi.b``, as the region methods train on them). With whole clouds
-    the pair's ``later_a`` is the manipulator as the interaction frame shows it (:func:`interaction_view_of_a`)."""
+    the pair's ``later_a`` is the manipulator as the interaction frame shows it (:func:`interaction_view_of_a`).
+    ``feature_copies`` = K > 0 (with a backbone): the pair also holds its points' descriptors in K photometric
+    copies of the demonstration's image (:func:`with_feature_copies`)."""
+    if feature_copies < 0:
+        raise ValueError(f"training_pair: feature_copies must be >= 0, got {feature_copies}")
+    copies = feature_copies if backbone is not None else 0
     if check_objects(objects, "training_pair") in ("whole", "cue"):
         from semcorr.perception.pipeline import demo_clouds
 
@@ -57,8 +76,14 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
             a = with_region_cue(a, pixel_mask(roi.a.pixels, roi.mask_a.shape))
             b = with_region_cue(b, pixel_mask(roi.b.pixels, roi.mask_b.shape))
         roi = replace(roi, a=a, b=b)
-        return pair_from_roi(roi, {**meta, "objects": objects}, later_a=interaction_view_of_a(demo, roi, a.points))
-    return pair_from_roi(roi, {**meta, "objects": objects})
+        pair = pair_from_roi(roi, {**meta, "objects": objects}, later_a=interaction_view_of_a(demo, roi, a.points))
+    else:
+        pair = pair_from_roi(roi, {**meta, "objects": objects})
+    if copies:
+        pair = with_feature_copies(pair, demo, (roi.a.pixels, roi.b.pixels), backbone, copies, feature_cache_dir,
+                                   cue=objects == "cue")
+        pair.meta["feature_copies"] = copies
+    return pair
 
 
 class DemoDataModule(CrossPoseDataModule):
@@ -72,7 +97,9 @@ class DemoDataModule(CrossPoseDataModule):
     the same demonstrated motion (``"whole"``, as TAX-Pose does; linked to the model's ``objects`` so
     ``semcorr predict`` feeds it whole objects too), or on the whole clouds with the region as a per-point cue
     (``"cue"``: one more feature channel). ``feature_cache_dir``: where feature maps are cached
-    (default ``~/.cache/semcorr/features``).
+    (default ``~/.cache/semcorr/features``). ``feature_copies`` = K > 0: each pair also holds its descriptors in K
+    photometric copies of its demonstration's image, and training draws one of the K + 1 per sample
+    (:func:`with_feature_copies`; 0 = off).
     """
 
     def __init__(
@@ -86,9 +113,16 @@ class DemoDataModule(CrossPoseDataModule):
         tracker: str = DEFAULT_TRACKER,
         objects: Literal["region", "whole", "cue"] = "region",
         feature_cache_dir: str | None = None,
+        feature_copies: int = 0,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        if feature_copies < 0:
+            from semcorr.errors import InputError
+
+            raise InputError(f"DemoDataModule: feature_copies must be >= 0 (0 = off), got {feature_copies} "
+                             "(data.feature_copies)")
+        self.feature_copies = int(feature_copies)
         self.objects = check_objects(objects, "DemoDataModule")
         self.demo_paths = list(demos)
         self.backbone_name, self.backbone_kwargs = backbone, dict(backbone_kwargs or {})
@@ -115,7 +149,8 @@ class DemoDataModule(CrossPoseDataModule):
                     roi = process_demonstration(demo, backbone, roi_estimator, tracker, self.feature_cache_dir)
                     meta = {"source": str(path), "backbone": None if backbone is None else self.backbone_name,
                             "roi_estimator": self.roi_name, "d_thres": roi.d_thres}
-                    pair = training_pair(demo, roi, self.objects, backbone, meta, self.feature_cache_dir)
+                    pair = training_pair(demo, roi, self.objects, backbone, meta, self.feature_cache_dir,
+                                         feature_copies=self.feature_copies)
                     pairs.append(pair)
                     what = {"whole": "whole objects", "cue": "whole objects with the RoI cue"}.get(self.objects, "RoI")
                     log.info("demo %s: %s of %d + %d points", path, what, len(pair.points_a), len(pair.points_b))

@@ -85,6 +85,42 @@ def demo_clouds(
     return a, b
 
 
+def feature_copies(
+    demo: Demonstration,
+    pixels: tuple[np.ndarray, np.ndarray],
+    backbone: Backbone,
+    copies: int,
+    photometric=None,
+    feature_settings: FeatureSettings | None = None,
+    feature_cache_dir=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The backbone's descriptors of ``copies`` photometric copies of the demonstration's first colour frame
+    (:func:`semcorr.perception.photometric.photometric_copy`, with ``photometric`` settings; copy k drawn from the
+    seed ``[crc32(demo.name), k]``, the same on every run, so the feature cache keeps them), sampled at the
+    manipulator's and the manipulandum's points ``pixels`` ((N, 2) and (M, 2) (row, col) of the first frame),
+    each object cropped around its own mask as :func:`demo_clouds` does: (copies, N, C) and (copies, M, C)."""
+    import zlib
+
+    from semcorr.perception.photometric import photometric_copy
+    from semcorr.perception.shading import shaded_depth
+
+    frame = demo.frames[0]
+    masks = (np.asarray(demo.mask_a, bool), np.asarray(demo.mask_b, bool))
+    shading = shaded_depth(frame.depth, demo.intrinsics)
+    cache = _cache(feature_cache_dir)
+    base = zlib.crc32(demo.name.encode())
+    out: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+    for k in range(int(copies)):
+        image = photometric_copy(frame.color, [base, k], masks, shading, photometric)
+        for side, (mask, px) in enumerate(zip(masks, pixels)):
+            fmap = extract_features(image, backbone, [mask], feature_settings, cache, depth=frame.depth,
+                                    intrinsics=demo.intrinsics)
+            out[side].append(fmap.sample(np.asarray(px)))
+    C = int(backbone.feature_dim)
+    return tuple(np.stack(o).astype(np.float32) if o else np.zeros((0, len(px), C), np.float32)  # type: ignore[return-value]
+                 for o, px in zip(out, pixels))
+
+
 def process_demonstration(
     demo: Demonstration,
     backbone: Backbone | None,
