@@ -66,6 +66,7 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
     if feature_copies < 0:
         raise ValueError(f"training_pair: feature_copies must be >= 0, got {feature_copies}")
     copies = feature_copies if backbone is not None else 0
+    meta = {**meta, "objects": objects, **({"feature_copies": copies} if copies else {})}
     if check_objects(objects, "training_pair") in ("whole", "cue"):
         from semcorr.perception.pipeline import demo_clouds
 
@@ -76,13 +77,12 @@ def training_pair(demo: Any, roi: Any, objects: str, backbone: Any, meta: dict[s
             a = with_region_cue(a, pixel_mask(roi.a.pixels, roi.mask_a.shape))
             b = with_region_cue(b, pixel_mask(roi.b.pixels, roi.mask_b.shape))
         roi = replace(roi, a=a, b=b)
-        pair = pair_from_roi(roi, {**meta, "objects": objects}, later_a=interaction_view_of_a(demo, roi, a.points))
+        pair = pair_from_roi(roi, meta, later_a=interaction_view_of_a(demo, roi, a.points))
     else:
-        pair = pair_from_roi(roi, {**meta, "objects": objects})
+        pair = pair_from_roi(roi, meta)
     if copies:
         pair = with_feature_copies(pair, demo, (roi.a.pixels, roi.b.pixels), backbone, copies, feature_cache_dir,
                                    cue=objects == "cue")
-        pair.meta["feature_copies"] = copies
     return pair
 
 

@@ -87,10 +87,9 @@ class CrossPoseFrames:
         for."""
         if not feature_pca:
             return feature_dim
-        for side in ("a", "b"):
-            self.register_buffer(f"feature_mean_{side}", torch.zeros(feature_dim))
-            self.register_buffer(f"feature_basis_{side}", torch.zeros(feature_dim, feature_pca))
-        self.register_buffer("feature_projection_fitted", torch.zeros((), dtype=torch.bool))
+        mean, basis = (feature_dim,), (feature_dim, feature_pca)
+        for name, shape in zip(FEATURE_PROJECTION_BUFFERS, (mean, basis, mean, basis, ())):
+            self.register_buffer(name, torch.zeros(shape, dtype=torch.bool if not shape else torch.float32))
         return feature_pca
 
     @property
@@ -109,7 +108,7 @@ class CrossPoseFrames:
                              "none; give the fit its training pairs")
         for side in ("a", "b"):
             X = np.concatenate([np.asarray(getattr(p, f"feats_{side}"), np.float64) for p in pairs])  # (ΣN, C)
-            if X.ndim != 2 or X.shape[1] != C:
+            if X.shape[1] != C:
                 raise InputError(f"feature_pca: the training pairs' feats_{side} are {X.shape[1:]} wide, the model "
                                  f"was built for feature_dim={C}")
             mean = X.mean(axis=0)
