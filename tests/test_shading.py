@@ -167,19 +167,20 @@ def test_a_matcher_on_the_shaded_depth_takes_the_depth_and_ignores_the_paint(nam
         matcher.match(color, part, color, mask, mask, demo_depth=view)
 
 
-def test_one_view_is_shaded_once_for_both_of_its_objects(monkeypatch):
+@pytest.mark.parametrize("name", ["shaded_depth", "photometric_mean"])
+def test_one_view_is_shaded_once_for_both_of_its_objects(monkeypatch, name):
     """Both objects of a view (one crop each) share the view's shading; another depth is shaded anew, and a
     caller changing the returned image in place does not change the next one."""
-    import semcorr_plugins.backbones.shaded as shaded_module
+    import semcorr.perception.shading as shading_module
 
     calls = []
-    real = shaded_module.shaded_depth
-    monkeypatch.setattr(shaded_module, "shaded_depth", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = shading_module.shaded_depth
+    monkeypatch.setattr(shading_module, "shaded_depth", lambda *a, **k: calls.append(1) or real(*a, **k))
     color, depth, mask = frame()
-    wrapped = create_backbone("shaded_depth", backbone="tiny_test")
+    wrapped = create_backbone(name, backbone="tiny_test")
     first = wrapped.input_image(color, depth, INTR)
     first[:] = 0
     again = wrapped.input_image(color, depth.copy(), INTR)
-    assert len(calls) == 1 and np.array_equal(again, shaded_depth(depth, INTR))
+    assert len(calls) == 1 and np.array_equal(again[..., -3:], real(depth, INTR))
     wrapped.input_image(color, depth + 0.01, INTR)
     assert len(calls) == 2

@@ -158,8 +158,10 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
     parser.add_argument("--feature-image", choices=FEATURE_IMAGES, default=None,
                         help="what the feature methods' backbone runs on (their features, not the part matcher's): rgb "
                              "(the colour image, the paper's; default), shaded (the view's depth, smoothed, its normals "
-                             "lit from the camera, grey: no texture) or rgb+shaded (both, features side by side); a "
-                             "training setting of the methods with features")
+                             "lit from the camera, grey: no texture), rgb+shaded (both, features side by side) or "
+                             "rgb-mean (the colour image's descriptors averaged over it and 8 photometric copies of "
+                             "it, on the demonstrations and the new scenes alike); a training setting of the methods "
+                             "with features")
     parser.add_argument("--feature-pca", type=int, default=None, metavar="K",
                         help="the feature methods' models see each object's descriptors projected onto the K "
                              "principal directions of that object's training descriptors (fitted on the "

@@ -74,7 +74,8 @@ class Profile:
     backbone_kwargs: dict = field(default_factory=dict)
     #: the image the feature methods' backbone runs on: "rgb" (the colour frame, the paper's), "shaded" (the
     #: view's depth shaded, no texture: the shaded_depth backbone around ``backbone``) or "rgb+shaded" (both,
-    #: side by side). The part matcher keeps its own backbone.
+    #: side by side) or "rgb-mean" (the colour frame, descriptors averaged over it and 8 photometric copies: the
+    #: photometric_mean backbone around ``backbone``). The part matcher keeps its own backbone.
     feature_image: str = "rgb"
     #: the feature methods' models see each object's descriptors projected onto their k principal directions on
     #: the training pairs (CrossPoseModule feature_pca; 0 = all of them, the paper's)
@@ -129,6 +130,9 @@ class Profile:
         """(registry name, kwargs) of the backbone whose features the feature methods get (``feature_image``)."""
         if self.feature_image == "rgb":
             return self.backbone, dict(self.backbone_kwargs)
+        if self.feature_image == "rgb-mean":
+            return PHOTOMETRIC_MEAN_BACKBONE, {"backbone": self.backbone, **(
+                {"backbone_kwargs": dict(self.backbone_kwargs)} if self.backbone_kwargs else {})}
         return SHADED_BACKBONE, {"backbone": self.backbone, "image": self.feature_image,
                                  **({"backbone_kwargs": dict(self.backbone_kwargs)} if self.backbone_kwargs else {})}
 
@@ -138,7 +142,10 @@ DEPTH_NOISE_SEED = 7_000_000
 
 #: what --feature-image shaded|rgb+shaded wraps the profile's backbone in (a registry name)
 SHADED_BACKBONE = "shaded_depth"
-FEATURE_IMAGES = ("rgb", "shaded", "rgb+shaded")
+#: what --feature-image rgb-mean wraps the profile's backbone in: its descriptors averaged over the image and
+#: 8 photometric copies of it (a registry name)
+PHOTOMETRIC_MEAN_BACKBONE = "photometric_mean"
+FEATURE_IMAGES = ("rgb", "shaded", "rgb+shaded", "rgb-mean")
 
 PROFILES: dict[str, Profile] = {
     "cpu": Profile(),

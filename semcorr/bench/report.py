@@ -191,7 +191,8 @@ def _feature_image_text(cfg: BenchConfig) -> str:
     image = cfg.profile.feature_image
     if image == "rgb":
         return ""
-    what = "the shaded depth" if image == "shaded" else "the colour image and the shaded depth, side by side"
+    what = {"shaded": "the shaded depth", "rgb+shaded": "the colour image and the shaded depth, side by side",
+            "rgb-mean": "the colour image, averaged over it and 8 photometric copies"}[image]
     return f", feature methods' backbone on {what}"
 
 

@@ -91,3 +91,23 @@ def shaded_depth(
     grey = np.where(has_normal, 255.0 * (AMBIENT + (1.0 - AMBIENT) * lit), BACKGROUND)
     grey = np.clip(np.round(grey), 0, 255).astype(np.uint8)
     return np.repeat(grey[..., None], 3, axis=-1)
+
+
+class LastShading:
+    """:func:`shaded_depth` of the last view asked for, kept by its depth and intrinsics: both objects of a view
+    (one crop each) and every round on that view share one shading. ``smooth_px`` / ``smooth_m`` as
+    :func:`shaded_depth`'s."""
+
+    def __init__(self, smooth_px: float = 2.0, smooth_m: float = 0.01) -> None:
+        self.smooth_px, self.smooth_m = float(smooth_px), float(smooth_m)
+        self._last: tuple[tuple, np.ndarray] | None = None
+
+    def __call__(self, depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+        """(H, W, 3) uint8 shaded depth of ``depth`` (H, W) metres; the caller's copy to change."""
+        import hashlib
+
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        key = (hashlib.sha1(depth.data).hexdigest(), depth.shape, repr(intrinsics))
+        if self._last is None or self._last[0] != key:
+            self._last = (key, shaded_depth(depth, intrinsics, self.smooth_px, self.smooth_m))
+        return self._last[1].copy()

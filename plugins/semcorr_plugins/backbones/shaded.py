@@ -9,7 +9,6 @@ shaded one and puts the two descriptors side by side (twice the channels).
 
 from __future__ import annotations
 
-import hashlib
 from typing import Any, Literal
 
 import numpy as np
@@ -17,7 +16,7 @@ import torch
 
 from semcorr.contracts.backbone import Backbone
 from semcorr.defaults import DEFAULT_BACKBONE
-from semcorr.perception.shading import shaded_depth
+from semcorr.perception.shading import LastShading
 from semcorr.registry import BACKBONES, create_backbone
 
 IMAGES = ("shaded", "rgb+shaded")
@@ -57,9 +56,7 @@ class ShadedDepthBackbone(Backbone):
         self.feature_dim = self.inner.feature_dim * self.copies
         self.patch_size, self.stride = self.inner.patch_size, self.inner.stride
         self.mean, self.std = self.inner.mean, self.inner.std
-        #: the last frame's shaded image, by its depth and intrinsics: both objects of a view (one crop each)
-        #: and every round on that view share one shading
-        self._last: tuple[tuple, np.ndarray] | None = None
+        self._shading = LastShading(self.smooth_px, self.smooth_m)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -69,14 +66,8 @@ class ShadedDepthBackbone(Backbone):
         """(H, W, 3) grey shaded depth, or (H, W, 6) colour then shaded depth for ``"rgb+shaded"``."""
         if depth is None or intrinsics is None:
             raise ValueError("shaded_depth backbone: the frame's depth and intrinsics are needed to shade it")
-        depth = np.ascontiguousarray(depth, dtype=np.float32)
-        key = (hashlib.sha1(depth.data).hexdigest(), depth.shape, repr(intrinsics))
-        if self._last is not None and self._last[0] == key:
-            shaded = self._last[1]
-        else:
-            shaded = shaded_depth(depth, intrinsics, self.smooth_px, self.smooth_m)
-            self._last = (key, shaded)
-        return shaded.copy() if self.copies == 1 else np.concatenate([np.asarray(color, np.uint8), shaded], axis=-1)
+        shaded = self._shading(depth, intrinsics)
+        return shaded if self.copies == 1 else np.concatenate([np.asarray(color, np.uint8), shaded], axis=-1)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3 · copies, H, W) in [0, 1] → (B, feature_dim, h, w): the wrapped backbone on each 3-channel
