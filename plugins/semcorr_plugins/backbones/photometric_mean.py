@@ -23,8 +23,7 @@ import torch
 from semcorr.contracts.backbone import Backbone
 from semcorr.defaults import DEFAULT_BACKBONE
 from semcorr.perception.photometric import PhotometricSettings, photometric_copy
-from semcorr.perception.shading import LastShading
-from semcorr.registry import BACKBONES, create_backbone
+from semcorr_plugins.backbones.wrapping import checked_shading, wrapped_rgb_backbone
 
 
 class PhotometricMeanBackbone(Backbone):
@@ -53,25 +52,18 @@ class PhotometricMeanBackbone(Backbone):
             raise ValueError(f"PhotometricMeanBackbone: copies must be an integer >= 1, got {copies!r}")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValueError(f"PhotometricMeanBackbone: seed must be a non-negative integer, got {seed!r}")
-        for name, value in (("smooth_px", smooth_px), ("smooth_m", smooth_m)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ValueError(f"PhotometricMeanBackbone: {name} must be a non-negative number, got {value!r}")
+        self._shading = checked_shading(smooth_px, smooth_m, "PhotometricMeanBackbone")
         try:
             self.photometric = PhotometricSettings(**dict(photometric or {}))
         except TypeError as exc:
             fields = ", ".join(PhotometricSettings.__dataclass_fields__)
             raise ValueError(f"PhotometricMeanBackbone: photometric takes the fields {fields} ({exc})") from None
-        self.inner: Backbone = create_backbone(backbone, **dict(backbone_kwargs or {}))
-        if self.inner.needs_depth or self.inner.in_channels != 3:
-            raise ValueError(f"PhotometricMeanBackbone: the wrapped backbone {backbone!r} must take an RGB image (it "
-                             f"takes {self.inner.in_channels} channels{', and depth' if self.inner.needs_depth else ''})")
-        self.backbone_name = BACKBONES.canonical(backbone)
+        self.inner, self.backbone_name = wrapped_rgb_backbone(backbone, backbone_kwargs, "PhotometricMeanBackbone")
         self.copies, self.seed = int(copies), int(seed)
-        self.smooth_px, self.smooth_m = float(smooth_px), float(smooth_m)
+        self.smooth_px, self.smooth_m = self._shading.smooth_px, self._shading.smooth_m
         self.feature_dim = self.inner.feature_dim
         self.patch_size, self.stride = self.inner.patch_size, self.inner.stride
         self.mean, self.std = self.inner.mean, self.inner.std
-        self._shading = LastShading(self.smooth_px, self.smooth_m)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
@@ -85,7 +77,7 @@ class PhotometricMeanBackbone(Backbone):
         return np.concatenate([np.asarray(color, np.uint8), self._shading(depth, intrinsics)], axis=-1)
 
     def copy_images(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 6, H, W) colour + shading in [0, 1] → (B, copies + 1, 3, H, W): each colour crop, then its copies."""
+        """(B, 6, H, W) colour + shading in [0, 1] → (B, copies, 3, H, W): each colour crop's photometric copies."""
         if images.ndim != 4 or images.shape[1] != self.in_channels:
             raise ValueError(f"PhotometricMeanBackbone: images must be (B, {self.in_channels}, H, W), got "
                              f"{tuple(images.shape)}")
@@ -94,17 +86,17 @@ class PhotometricMeanBackbone(Backbone):
             hwc = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
             rgb, shading = np.ascontiguousarray(hwc[..., :3]), np.ascontiguousarray(hwc[..., 3:])
             whole = np.ones(rgb.shape[:2], dtype=bool)
-            versions = [rgb] + [photometric_copy(rgb, [self.seed, k], [whole], shading, self.photometric)
-                                for k in range(self.copies)]
-            out.append(torch.from_numpy(np.stack(versions)).permute(0, 3, 1, 2).float() / 255.0)
-        return torch.stack(out).to(images.device)
+            copies = [photometric_copy(rgb, [self.seed, k], [whole], shading, self.photometric)
+                      for k in range(self.copies)]
+            out.append(torch.from_numpy(np.stack(copies)).permute(0, 3, 1, 2).float() / 255.0)
+        return torch.stack(out).to(device=images.device, dtype=images.dtype)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 6, H, W) colour + shading in [0, 1] → (B, feature_dim, h, w): the wrapped backbone's mean over each
         crop's colour image (as given, not re-quantised) and its ``copies`` photometric copies."""
-        versions = self.copy_images(images)  # (B, K + 1, 3, H, W)
+        copies = self.copy_images(images)  # (B, K, 3, H, W)
+        versions = torch.cat([images[:, None, :3], copies], dim=1)  # (B, K + 1, 3, H, W)
         B, V = versions.shape[:2]
-        versions[:, 0] = images[:, :3].to(versions.dtype)
         feats = self.inner(versions.flatten(0, 1).contiguous())  # (B · (K + 1), C, h, w)
         return feats.unflatten(0, (B, V)).mean(dim=1)
 

@@ -16,8 +16,7 @@ import torch
 
 from semcorr.contracts.backbone import Backbone
 from semcorr.defaults import DEFAULT_BACKBONE
-from semcorr.perception.shading import LastShading
-from semcorr.registry import BACKBONES, create_backbone
+from semcorr_plugins.backbones.wrapping import checked_shading, wrapped_rgb_backbone
 
 IMAGES = ("shaded", "rgb+shaded")
 
@@ -41,22 +40,15 @@ class ShadedDepthBackbone(Backbone):
         super().__init__()
         if image not in IMAGES:
             raise ValueError(f"ShadedDepthBackbone: image must be one of {', '.join(IMAGES)}, got {image!r}")
-        for name, value in (("smooth_px", smooth_px), ("smooth_m", smooth_m)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
-                raise ValueError(f"ShadedDepthBackbone: {name} must be a non-negative number, got {value!r}")
-        self.inner: Backbone = create_backbone(backbone, **dict(backbone_kwargs or {}))
-        if self.inner.needs_depth or self.inner.in_channels != 3:
-            raise ValueError(f"ShadedDepthBackbone: the wrapped backbone {backbone!r} must take an RGB image (it "
-                             f"takes {self.inner.in_channels} channels{', and depth' if self.inner.needs_depth else ''})")
-        self.backbone_name = BACKBONES.canonical(backbone)
+        self._shading = checked_shading(smooth_px, smooth_m, "ShadedDepthBackbone")
+        self.inner, self.backbone_name = wrapped_rgb_backbone(backbone, backbone_kwargs, "ShadedDepthBackbone")
         self.image = image
-        self.smooth_px, self.smooth_m = float(smooth_px), float(smooth_m)
+        self.smooth_px, self.smooth_m = self._shading.smooth_px, self._shading.smooth_m
         self.copies = 1 if image == "shaded" else 2
         self.in_channels = 3 * self.copies
         self.feature_dim = self.inner.feature_dim * self.copies
         self.patch_size, self.stride = self.inner.patch_size, self.inner.stride
         self.mean, self.std = self.inner.mean, self.inner.std
-        self._shading = LastShading(self.smooth_px, self.smooth_m)
 
     @classmethod
     def contract_test_kwargs(cls) -> dict[str, Any]:
