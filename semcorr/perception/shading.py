@@ -9,6 +9,8 @@ at a time; pixel ``(v, u)`` is back-projected through its centre ``(v + 0.5, u +
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 
 from semcorr.perception.backproject import MAX_DEPTH, MIN_DEPTH, valid_depth
@@ -104,10 +106,12 @@ class LastShading:
 
     def __call__(self, depth: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         """(H, W, 3) uint8 shaded depth of ``depth`` (H, W) metres; the caller's copy to change."""
-        import hashlib
-
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         key = (hashlib.sha1(depth.data).hexdigest(), depth.shape, repr(intrinsics))
         if self._last is None or self._last[0] != key:
             self._last = (key, shaded_depth(depth, intrinsics, self.smooth_px, self.smooth_m))
         return self._last[1].copy()
+
+    def config(self) -> dict[str, float]:
+        """The smoothing, for a wrapper's ``config()`` (and so its feature-cache key)."""
+        return {"smooth_px": self.smooth_px, "smooth_m": self.smooth_m}

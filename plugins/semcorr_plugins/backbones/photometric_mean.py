@@ -60,7 +60,6 @@ class PhotometricMeanBackbone(Backbone):
             raise ValueError(f"PhotometricMeanBackbone: photometric takes the fields {fields} ({exc})") from None
         self.inner, self.backbone_name = wrapped_rgb_backbone(backbone, backbone_kwargs, "PhotometricMeanBackbone")
         self.copies, self.seed = int(copies), int(seed)
-        self.smooth_px, self.smooth_m = self._shading.smooth_px, self._shading.smooth_m
         self.feature_dim = self.inner.feature_dim
         self.patch_size, self.stride = self.inner.patch_size, self.inner.stride
         self.mean, self.std = self.inner.mean, self.inner.std
@@ -102,5 +101,5 @@ class PhotometricMeanBackbone(Backbone):
 
     def config(self) -> dict[str, Any]:
         return {**super().config(), "model": "photometric_mean", "copies": self.copies, "seed": self.seed,
-                "photometric": self.photometric.config(), "smooth_px": self.smooth_px, "smooth_m": self.smooth_m,
+                "photometric": self.photometric.config(), **self._shading.config(),
                 "backbone": self.backbone_name, "backbone_config": self.inner.config()}

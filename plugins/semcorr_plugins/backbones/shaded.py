@@ -43,7 +43,6 @@ class ShadedDepthBackbone(Backbone):
         self._shading = checked_shading(smooth_px, smooth_m, "ShadedDepthBackbone")
         self.inner, self.backbone_name = wrapped_rgb_backbone(backbone, backbone_kwargs, "ShadedDepthBackbone")
         self.image = image
-        self.smooth_px, self.smooth_m = self._shading.smooth_px, self._shading.smooth_m
         self.copies = 1 if image == "shaded" else 2
         self.in_channels = 3 * self.copies
         self.feature_dim = self.inner.feature_dim * self.copies
@@ -71,5 +70,5 @@ class ShadedDepthBackbone(Backbone):
         return torch.cat([self.inner(chunk.contiguous()) for chunk in chunks], dim=1)
 
     def config(self) -> dict[str, Any]:
-        return {**super().config(), "model": "shaded_depth", "image": self.image, "smooth_px": self.smooth_px,
-                "smooth_m": self.smooth_m, "backbone": self.backbone_name, "backbone_config": self.inner.config()}
+        return {**super().config(), "model": "shaded_depth", "image": self.image, **self._shading.config(),
+                "backbone": self.backbone_name, "backbone_config": self.inner.config()}
