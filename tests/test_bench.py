@@ -45,11 +45,14 @@ def test_too_many_shots_is_a_clear_error(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_smoke_bench_end_to_end_and_resumable(tmp_path, capsys):
+def test_smoke_bench_end_to_end_and_resumable(tmp_path, capfd):
     out = tmp_path / "bench"
     args = ["bench", "mug-pour", "--profile", "smoke", "--shots", "1", "--seeds", "1",
             "--novel-roi", "oracle", "--methods", "semcorr,taxpose", "--out", str(out)]
     assert main(args) == 0
+    log = "".join(capfd.readouterr())
+    assert "git root" not in log  # the run folder exists before W&B starts, so it finds the code's commit quietly
+    assert "weights_only" not in log  # the checkpoint is asked for whole, not defaulted with a log line
     results = json.loads((out / "results.json").read_text())
     assert {"task", "setting", "backbone", "methods", "oracle", "seconds"} <= set(results)
     assert results["task"] == "mug-pour" and results["backbone"] == "tiny_test"

@@ -223,6 +223,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
                              **cfg.loss_weights)
     from semcorr.wandb_run import PROJECT, wandb_dirs, wandb_logger_kwargs
 
+    run_dir.mkdir(parents=True, exist_ok=True)  # before W&B starts: it looks for the code's git commit from there
     with wandb_dirs(run_dir):  # W&B keeps every file of its own run folder's run in it
         if logger is None:
             backbone = cfg.backbone if cfg.model_features else None
@@ -240,7 +241,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
         trainer.fit(module, datamodule=data)
     ckpt = run_dir / "model.ckpt"
     partial = run_dir / ".model.ckpt.partial"  # renamed into place whole: a reader never sees half a checkpoint
-    trainer.save_checkpoint(partial)
+    trainer.save_checkpoint(partial, weights_only=False)  # the full checkpoint, as Lightning writes by default
     os.replace(partial, ckpt)
     return module, ckpt
 
