@@ -173,6 +173,15 @@ def bench_parser(task: str, summary: str = "") -> argparse.ArgumentParser:
                              "colour jitter, grayscale, blur; semcorr.perception.photometric), one of the K + 1 drawn "
                              "per sample (default 0: the image as recorded); a training setting of the methods with "
                              "features")
+    parser.add_argument("--feature-noise", type=float, default=None, metavar="S",
+                        help="the feature methods train on descriptors turned by Gaussian noise of norm about S, "
+                             "each kept at its own length (descriptors are unit vectors: 0.5 turns one by about 27 "
+                             "degrees), drawn afresh per sample (default 0: off); a training setting of the methods "
+                             "with features")
+    parser.add_argument("--feature-dropout", type=float, default=None, metavar="P",
+                        help="the feature methods train with all of a sample's descriptors zeroed with probability "
+                             "P, so the model also learns the pose from shape alone (default 0: off); a training "
+                             "setting of the methods with features")
     parser.add_argument("--depth-noise", type=float, default=0.0, metavar="M",
                         help="depth-camera noise on every simulated view (demonstrations and test scenes): standard "
                              "deviation in metres at 1 m, growing with the range squared, e.g. 0.002 (default 0: the "
@@ -258,14 +267,26 @@ def parse(task: str, argv: list[str] | None) -> tuple[BenchConfig, Path]:
         if ns.feature_copies < 0:
             raise InputError(f"--feature-copies must be 0 (off) or a number of copies >= 1, got {ns.feature_copies}")
         profile.feature_copies = ns.feature_copies
+    if ns.feature_noise is not None:
+        if not ns.feature_noise >= 0:
+            raise InputError(f"--feature-noise must be a norm >= 0 (0: off), e.g. 0.5, got {ns.feature_noise}")
+        profile.feature_noise = ns.feature_noise
+    if ns.feature_dropout is not None:
+        if not 0.0 <= ns.feature_dropout < 1.0:
+            raise InputError("--feature-dropout must be a probability in [0, 1) (0: off; at 1 no sample would keep "
+                             f"its descriptors), got {ns.feature_dropout}")
+        profile.feature_dropout = ns.feature_dropout
     if ns.feature_pca is not None:
         if ns.feature_pca < 0:
             raise InputError(f"--feature-pca must be 0 (off) or a number of directions >= 1, got {ns.feature_pca}")
         profile.feature_pca = ns.feature_pca
-        cued = [m for m in methods if METHODS[m].features and METHODS[m].region_cue]
-        if ns.feature_pca and cued:
-            raise InputError(f"--feature-pca projects the backbone's descriptors, and {', '.join(cued)} carry the region "
-                             "cue among them: run those without --feature-pca")
+    cued = [m for m in methods if METHODS[m].features and METHODS[m].region_cue]
+    for flag, on, does in (("--feature-pca", profile.feature_pca, "projects"),
+                           ("--feature-noise", profile.feature_noise, "turns"),
+                           ("--feature-dropout", profile.feature_dropout, "zeroes")):
+        if on and cued:
+            raise InputError(f"{flag} {does} the backbone's descriptors, and {', '.join(cued)} carry the region cue "
+                             f"among them: run those without {flag}")
     if ns.scale_augment is not None:
         if not 0.0 <= ns.scale_augment <= 1.0:
             raise InputError(f"--scale-augment must be in [0, 1] (e.g. 0.2 for sizes 1/1.2–1.2), got {ns.scale_augment}")

@@ -164,6 +164,8 @@ class BenchConfig:
             **({"depth_noise": self.depth_noise} if self.depth_noise else {}),  # likewise (the test scenes too)
             **({"feature_pca": p.feature_pca} if p.feature_pca and METHODS[method].features else {}),  # likewise
             **({"feature_copies": p.feature_copies} if p.feature_copies and METHODS[method].features else {}),  # likewise
+            **({"feature_noise": p.feature_noise} if p.feature_noise and METHODS[method].features else {}),  # likewise
+            **({"feature_dropout": p.feature_dropout} if p.feature_dropout and METHODS[method].features else {}),
             **({"rotation_augment": "none"} if METHODS[method].se3_equivariant else {}),
         }
 

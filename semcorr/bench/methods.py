@@ -83,6 +83,11 @@ class Profile:
     #: the feature methods' training pairs also hold their descriptors in K photometric copies of the
     #: demonstration's image, one of the K + 1 drawn per sample (training_pair feature_copies; 0 = off)
     feature_copies: int = 0
+    #: the feature methods' training samples: each point's descriptor turned by noise of this norm (its own norm
+    #: kept; CrossPoseDataset.feature_noise; 0 = off) and, with this probability, all of a sample's descriptors
+    #: zeroed (CrossPoseDataset.feature_dropout; 0 = off)
+    feature_noise: float = 0.0
+    feature_dropout: float = 0.0
     part_matcher: str = "affcorrs"
     part_matcher_kwargs: dict = field(default_factory=dict)
     #: objects per family in the task's pools (``Task.pairs``' ``n_objects``; "n_mugs" in the training key, its

@@ -201,8 +201,14 @@ def _feature_pca_text(cfg: BenchConfig) -> str:
     k = cfg.profile.feature_pca
     text = f", feature methods' descriptors projected on their {k} principal directions" if k else ""
     copies = cfg.profile.feature_copies
-    return text + (f", feature methods trained on {copies} photometric copies of each demonstration's image too"
-                   if copies else "")
+    text += (f", feature methods trained on {copies} photometric copies of each demonstration's image too"
+             if copies else "")
+    if cfg.profile.feature_noise:
+        text += f", feature methods' training descriptors turned by noise of norm {cfg.profile.feature_noise:g}"
+    if cfg.profile.feature_dropout:
+        text += (f", feature methods' training samples without descriptors with probability "
+                 f"{cfg.profile.feature_dropout:g}")
+    return text
 
 
 def _depth_noise_text(cfg: BenchConfig) -> str:

@@ -27,6 +27,23 @@ def progress_display():
                     console=Console(stderr=True), transient=False)
 
 
+def fit_config(ws: Workspace, method: str, seed: int, model_kwargs: dict[str, Any]) -> OneShotConfig:
+    """How the run's ``method`` model of seed ``seed`` is trained (``model_kwargs``: its model's arguments): the
+    run's shared training settings, and the feature settings only where the method has features."""
+    cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
+    return OneShotConfig(backbone=p.model_backbone()[0] if m.features else None,
+                         backbone_kwargs=p.model_backbone()[1] if m.features else {},
+                         model_features=m.features, model=m.model,
+                         steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
+                         model_kwargs=model_kwargs, seed=seed, setting=cfg.setting,
+                         view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
+                         yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),
+                         feature_pca=p.feature_pca if m.features else 0,
+                         feature_noise=p.feature_noise if m.features else 0.0,
+                         feature_dropout=p.feature_dropout if m.features else 0.0,
+                         wandb_command=f"bench {cfg.task}", wandb_group=f"bench-{ws.out.resolve().name}")
+
+
 def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir: Path,
             trained: dict[str, Any] | None = None, module=None, logger=None) -> dict[str, Any]:
     """Train ``method`` on ``shots`` pairs of seed ``seed`` and evaluate it on the test pairs. ``trained``: the
@@ -38,7 +55,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
 
     from semcorr.inference import draw_prediction, refine_prediction
 
-    cfg, p, m = ws.cfg, ws.cfg.profile, METHODS[method]
+    cfg, m = ws.cfg, METHODS[method]
     t0 = time.perf_counter()
     chosen = train_indices(len(ws.train_pool), shots, seed)
 
@@ -54,16 +71,7 @@ def run_one(ws: Workspace, method: str, shots: int, seed: int, progress, run_dir
     else:
         pairs = own_pairs()
         pair_names = [pair.meta["source"] for pair in pairs]
-        one = OneShotConfig(backbone=p.model_backbone()[0] if m.features else None,
-                            backbone_kwargs=p.model_backbone()[1] if m.features else {},
-                            model_features=m.features, model=m.model,
-                            steps=p.steps, batch_size=p.batch_size, num_points=p.num_points, lr=p.lr,
-                            model_kwargs={**train_kwargs, **run_prediction_kwargs}, seed=seed,
-                            setting=cfg.setting,
-                            view_augment=p.view_augment, scale_augment=p.scale_augment, objects=m.objects,
-                            yaw_frame=p.yaw_frame, loss_weights=dict(p.loss_weights),
-                            feature_pca=p.feature_pca if m.features else 0,
-                            wandb_command=f"bench {cfg.task}", wandb_group=f"bench-{ws.out.resolve().name}")
+        one = fit_config(ws, method, seed, {**train_kwargs, **run_prediction_kwargs})
         t_train = time.perf_counter()
         module, _ = fit_pairs(pairs, one, run_dir, logger=logger)
         t_train = time.perf_counter() - t_train

@@ -294,6 +294,8 @@ def _run_bench(cfg: BenchConfig, out: Path) -> dict[str, Any]:
         **({"feature_image": cfg.profile.feature_image} if cfg.profile.feature_image != "rgb" else {}),
         **({"feature_pca": cfg.profile.feature_pca} if cfg.profile.feature_pca else {}),
         **({"feature_copies": cfg.profile.feature_copies} if cfg.profile.feature_copies else {}),
+        **({"feature_noise": cfg.profile.feature_noise} if cfg.profile.feature_noise else {}),
+        **({"feature_dropout": cfg.profile.feature_dropout} if cfg.profile.feature_dropout else {}),
         "profile": cfg.profile_name,
         "quick": cfg.quick, "refine": cfg.refine, "refine_contact_radius": cfg.refine_contact_radius, "yaws": cfg.yaws, "max_points": cfg.max_points, "reestimate": {m: cfg.rounds(m) for m in cfg.methods}, "novel_roi": cfg.novel_roi,
         "test_objects": cfg.test_objects, "part_matcher": cfg.profile.part_matcher, "steps": cfg.profile.steps,
