@@ -795,3 +795,18 @@ def test_a_methods_own_model_arguments_go_over_the_profiles_and_into_its_trainin
     assert cfg.training_settings()["method_model_kwargs"] == {"semcorr-rev-ab-whole": {"b_frame": "revolution"}}
     plain, _ = parse("mug-pour", ["--profile", "smoke", "--methods", "semcorr-rev-whole", "--out", "x"])
     assert "method_model_kwargs" not in plain.training_settings()
+
+
+def test_the_revolution_frame_models_semantic_row_is_its_twin_with_the_backbone():
+    """``semcorr-rev-whole-sem``: ``semcorr-rev-whole``'s model, arguments and objects, with the backbone's
+    descriptors (and the feature methods' settings, here ``--feature-copies``) in its training key."""
+    from semcorr.bench.command import parse
+
+    cfg, _ = parse("mug-pour", ["--profile", "smoke", "--methods", "semcorr-rev-whole,semcorr-rev-whole-sem",
+                                "--feature-copies", "2", "--out", "x"])
+    sem, geo = cfg.train_key("semcorr-rev-whole-sem"), cfg.train_key("semcorr-rev-whole")
+    assert sem["backbone"] == cfg.profile.backbone and geo["backbone"] is None
+    assert sem["feature_copies"] == 2 and "feature_copies" not in geo
+    assert sem["model"] == geo["model"] == "semcorr_rev" and sem["whole_objects"] and geo["whole_objects"]
+    assert cfg.model_kwargs("semcorr-rev-whole-sem") == cfg.model_kwargs("semcorr-rev-whole")
+    assert METHODS["semcorr-rev-whole-sem"].se3_equivariant == METHODS["semcorr-rev-whole"].se3_equivariant

@@ -59,6 +59,8 @@ METHODS: dict[str, Method] = {
                                                     "objects", whole_objects=True),
     "semcorr-rev-whole": Method("semcorr_rev", False, "Our model, geometry only, on the whole objects, A turned into "
                                                       "its revolution frame", whole_objects=True),
+    "semcorr-rev-whole-sem": Method("semcorr_rev", True, "Our model with semantic features, on the whole objects, A "
+                                                         "turned into its revolution frame", whole_objects=True),
     # for a manipulandum that is itself a vessel with a handle (Mug-Pour's second mug; not a rack)
     "semcorr-rev-ab-whole": Method("semcorr_rev", False, "Our model, geometry only, on the whole objects, A and B "
                                                          "each turned into its revolution frame", whole_objects=True,
