@@ -54,9 +54,9 @@ def wandb_dirs(run_dir: str | os.PathLike[str]) -> Iterator[dict[str, str]]:
     """Within the block, W&B keeps every file under ``run_dir`` (the variables of :data:`WANDB_DIR_VARS` the
     user has not set point there); the environment is restored afterwards. Yields the variables it set.
 
-    The folder is made first: W&B looks for the code's git commit from it as it starts."""
+    It makes no folder, so a command refused inside the block leaves nothing behind; the caller makes ``run_dir``
+    before W&B starts, which looks for the code's git commit from there."""
     root = Path(run_dir).resolve()
-    root.mkdir(parents=True, exist_ok=True)
     changed = {name: str((root / sub).resolve()) for name, sub in WANDB_DIR_VARS.items() if not os.environ.get(name)}
     os.environ.update(changed)
     try:

@@ -1,4 +1,4 @@
-"""W&B's folders point into the run folder for the block only, and the folder exists as W&B starts."""
+"""W&B's folders point into the run folder for the block only, and pointing them there writes nothing."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import os
 from semcorr.wandb_run import WANDB_DIR_VARS, wandb_dirs
 
 
-def test_run_folder_is_made_and_variables_restored(tmp_path, monkeypatch):
+def test_variables_point_into_the_run_folder_and_are_restored(tmp_path, monkeypatch):
     for name in WANDB_DIR_VARS:
         monkeypatch.delenv(name, raising=False)
     run_dir = tmp_path / "not" / "yet" / "made"
     with wandb_dirs(run_dir) as changed:
-        assert run_dir.is_dir()  # W&B looks for the code's git commit from here as it starts
+        assert not (tmp_path / "not").exists()  # a command refused here leaves no folder behind
         assert set(changed) == set(WANDB_DIR_VARS)
         for name, sub in WANDB_DIR_VARS.items():
             assert os.environ[name] == str((run_dir / sub).resolve())

@@ -223,6 +223,7 @@ def fit_pairs(pairs, cfg: OneShotConfig, run_dir: Path, logger=None, progress_li
                              **cfg.loss_weights)
     from semcorr.wandb_run import PROJECT, wandb_dirs, wandb_logger_kwargs
 
+    run_dir.mkdir(parents=True, exist_ok=True)  # before W&B starts: it looks for the code's git commit from there
     with wandb_dirs(run_dir):  # W&B keeps every file of its own run folder's run in it
         if logger is None:
             backbone = cfg.backbone if cfg.model_features else None
