@@ -48,6 +48,7 @@ def test_dropout_zeroes_whole_samples_at_its_rate():
 
 def test_bench_flags_set_the_feature_methods_training_only(tmp_path):
     from semcorr.bench.command import parse
+    from semcorr.bench.report import _feature_training_text
     from semcorr.bench.run import fit_config
     from semcorr.bench.workspace import Workspace
 
@@ -61,8 +62,11 @@ def test_bench_flags_set_the_feature_methods_training_only(tmp_path):
     for method in ("semcorr-whole", "taxpose"):  # no descriptors: their models, and records, stay the same
         assert "feature_noise" not in cfg.train_key(method) and "feature_dropout" not in cfg.train_key(method)
         assert (fit_config(ws, method, 0, {}).feature_noise, fit_config(ws, method, 0, {}).feature_dropout) == (0, 0)
+    text = _feature_training_text(cfg)  # the report's header says so
+    assert "noise of norm 0.5" in text and "without descriptors with probability 0.25" in text
     plain, _ = parse("mug-pour", ["--out", str(tmp_path), "--quick", "--methods", "semcorr-whole-sem"])
     assert not {"feature_noise", "feature_dropout"} & set(plain.train_key("semcorr-whole-sem"))  # off: records valid
+    assert _feature_training_text(plain) == ""
 
 
 @pytest.mark.parametrize("args, match", [

@@ -196,8 +196,9 @@ def _feature_image_text(cfg: BenchConfig) -> str:
     return f", feature methods' backbone on {what}"
 
 
-def _feature_pca_text(cfg: BenchConfig) -> str:
-    """The feature methods' projection of the descriptors in words (empty when off)."""
+def _feature_training_text(cfg: BenchConfig) -> str:
+    """The feature methods' training options in words: the descriptors' projection, the photometric copies, the
+    noise and the dropout (empty when all are off)."""
     k = cfg.profile.feature_pca
     text = f", feature methods' descriptors projected on their {k} principal directions" if k else ""
     copies = cfg.profile.feature_copies
@@ -241,7 +242,7 @@ def write_report(cfg: BenchConfig, out: Path, results: dict[str, Any]) -> None:
     lines = [f"# {cfg.task} ({cfg.setting}), profile {cfg.profile_name}{', quick' if cfg.quick else ''}", "",
              f"Success rate (mean ± standard error over seeds, {len(cfg.test_indices())} test pairs each); "
              f"backbone `{cfg.profile.backbone}`, {cfg.profile.steps} steps, refine: {_refine_text(cfg)}, "
-             f"test-time yaws: {cfg.yaws}{_equivariant_text(cfg)}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_feature_pca_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
+             f"test-time yaws: {cfg.yaws}{_equivariant_text(cfg)}{_max_points_text(cfg)}{_scale_text(cfg)}{_feature_image_text(cfg)}{_feature_training_text(cfg)}{_depth_noise_text(cfg)}{_normals_text(cfg)}{_yaw_frame_text(cfg)}{_d_thres_text(cfg)}; "
              f"test input: {_inputs_text(cfg)}.{task.describe()}{_test_objects_text(cfg)} Oracle pose: {100 * results['oracle']['mean']:.0f} %.", "",
              "| method | " + " | ".join(f"{k}-shot" for k in cols) + " | paper |",
              "|---|" + "---|" * (len(cols) + 1)]
